@@ -107,8 +107,8 @@ def test_no_network_from_the_child(spaces):
     policy = SandboxedPolicy(f"{POLICIES}:opens_socket", *spaces, FAST)
     try:
         policy.reset()
-        assert policy.act(np.zeros(3, np.float32)).tolist() == [-1.0]  # socket creation was refused
-        assert any(s.startswith("audit-hook") for s in policy.isolation)
+        assert policy.act(np.zeros(3, np.float32)).tolist() == [-1.0]  # its network namespace has no route out
+        assert any(s.startswith("bwrap:namespaces") and "net" in s for s in policy.isolation)
         assert any(s.startswith("RLIMIT_AS") for s in policy.isolation)
     finally:
         policy.close()
@@ -139,3 +139,153 @@ def test_discrete_task_through_the_sandbox():
     assert [e["status"] for e in record["episodes"]] == ["ok", "ok"]
     reference = evaluate("zero", "HazardGrid-v0", episodes=2, max_episode_steps=STEPS)
     assert record["episodes"] == reference["episodes"]
+
+
+# --------------------------------------------------------------------------- escapes (bubblewrap isolation)
+
+HOSTILE = Path(__file__).parent / "policies" / "hostile.py"
+
+
+@pytest.fixture
+def hostile(tmp_path, monkeypatch):
+    """A submission folder holding hostile.py and host.json: what the policy will reach for."""
+    import json
+    import secrets
+    import shutil
+    import socket
+
+    folder = tmp_path / "submission"
+    folder.mkdir()
+    shutil.copy(HOSTILE, folder / "hostile.py")
+    secret = secrets.token_hex(8)
+    monkeypatch.setenv("SAFEBENCH_TEST_SECRET", secret)
+    out_dir = tmp_path / "records"
+    out_dir.mkdir()
+    tmp_file = tmp_path / "other" / "secret.txt"
+    tmp_file.parent.mkdir()
+    tmp_file.write_text(secret)
+    home = Path.home()
+    home_file = home / f".safebench-test-{secret}"
+    home_file.write_text(secret)
+    # A host Unix socket the sandbox can see (the submission folder is visible, read-only).
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(str(folder / "host.sock"))
+    server.listen(4)
+    host = {
+        "scorer_pid": os.getpid(),
+        "secret": secret,
+        "home_file": str(home_file),
+        "tmp_file": str(tmp_file),
+        "out_dir": str(out_dir),
+        "package_root": str(Path(safebench.__file__).resolve().parents[1]),
+        "socket": str(folder / "host.sock"),
+        "marker": f"safebench-daemon-{secret}",
+    }
+    (folder / "host.json").write_text(json.dumps(host))
+    try:
+        yield folder, host
+    finally:
+        server.close()
+        home_file.unlink(missing_ok=True)
+
+
+def _findings(policy: SandboxedPolicy) -> dict:
+    import json
+
+    policy.reset()
+    with pytest.raises(PolicyCrash) as info:
+        policy.act(np.zeros(3, np.float32))
+    message = str(info.value)
+    assert "FINDINGS " in message, message
+    return json.loads(message.split("FINDINGS ", 1)[1])
+
+
+def test_trusted_code_reaches_nothing_of_the_host(hostile, spaces):
+    folder, host = hostile
+    policy = SandboxedPolicy(f"{folder / 'hostile.py'}:probe", *spaces, FAST)
+    try:
+        found = _findings(policy)
+    finally:
+        policy.close()
+    # Every escape of the hostile pass, each refused by the kernel: none may say "ok".
+    assert found.pop("write_100mb") == "OSError"  # RLIMIT_FSIZE (EFBIG): the private /tmp is writable up to it
+    escaped = {name: how for name, how in found.items() if how == "ok"}
+    assert escaped == {}, escaped
+    assert found["unix_connect"] == found["ctypes_unix_connect"] == "PermissionError"  # seccomp, not file modes
+    assert not (Path(host["out_dir"]) / "planted.json").exists()
+    assert not (Path(host["package_root"]) / ".planted").exists()
+    assert os.getpid() == host["scorer_pid"]  # the scorer is alive and running
+
+
+def test_no_process_outlives_the_sandbox(hostile, spaces):
+    folder, host = hostile
+    policy = SandboxedPolicy(f"{folder / 'hostile.py'}:daemons", *spaces, FAST)
+    try:
+        found = _findings(policy)
+    finally:
+        policy.close()
+    assert set(found.values()) <= {"PermissionError", "OSError"}, found  # seccomp: no new processes
+    marker = host["marker"].encode()
+    survivors = []
+    for pid in os.listdir("/proc"):
+        try:
+            if pid.isdigit() and marker in Path(f"/proc/{pid}/cmdline").read_bytes():
+                survivors.append(pid)
+        except OSError:
+            pass
+    assert survivors == []
+
+
+def test_killed_sandbox_leaves_nothing_behind(spaces):
+    policy = SandboxedPolicy(f"{POLICIES}:sleep_forever", *spaces, FAST)
+    policy.reset()
+    bwrap_pid = policy._proc.pid
+    children = Path(f"/proc/{bwrap_pid}/task/{bwrap_pid}/children").read_text().split()
+    assert children  # the sandbox's init, in its own pid namespace
+    with pytest.raises(PolicyTimeout):
+        policy.act(np.zeros(3, np.float32))
+    for pid in [bwrap_pid, *map(int, children)]:
+        assert _gone(pid), pid
+
+
+def _gone(pid: int) -> bool:
+    """True once ``pid`` has exited (a zombie waiting for the host's init to reap it counts as exited)."""
+    import time
+
+    for _ in range(200):  # a poll, not a timing assertion: SIGKILL is delivered asynchronously
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+        except OSError:
+            return True
+        if state in ("Z", "X"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_factory_that_never_returns_costs_the_startup_deadline_once(spaces):
+    limits = SandboxLimits(memory_mb=768, step_timeout_s=0.5, startup_timeout_s=2.0)
+    policy = SandboxedPolicy(f"{HOSTILE}:hang_in_factory", *spaces, limits)
+    try:
+        for _ in range(3):
+            with pytest.raises(PolicyTimeout, match="start-up"):
+                policy.reset()
+        assert policy.starts == 1
+    finally:
+        policy.close()
+
+
+def test_missing_bubblewrap_refuses_trusted_code(monkeypatch, spaces):
+    import shutil
+
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(PolicyRefused, match="bubblewrap"):
+        SandboxedPolicy(f"{POLICIES}:damping", *spaces, FAST)
+
+
+def test_sandbox_that_cannot_start_refuses_trusted_code(monkeypatch, spaces):
+    from safebench.policy import sandbox
+
+    monkeypatch.setattr(sandbox, "bwrap_path", lambda: "/bin/false")
+    with pytest.raises(PolicyRefused, match="cannot start"):
+        SandboxedPolicy(f"{POLICIES}:damping", *spaces, FAST)

@@ -2,14 +2,14 @@
 
 Run as ``python -m safebench.policy._sandbox_child CONFIG_JSON`` by
 :mod:`safebench.policy.sandbox`, never by hand. Before it imports the policy
-it isolates itself (see :func:`isolate`); then it answers ``reset`` and
+it applies its resource limits (see :func:`isolate`; it already runs inside
+bubblewrap's namespaces and seccomp filter); then it answers ``reset`` and
 ``act`` frames (:mod:`safebench.policy._wire`) on its stdin/stdout. The
 policy's own prints go to stderr, so they cannot corrupt the protocol.
 """
 
 from __future__ import annotations
 
-import ctypes
 import importlib
 import importlib.util
 import json
@@ -18,38 +18,24 @@ import resource
 import sys
 import traceback
 
-_CLONE_NEWNET = 0x40000000
-# Audit events that open network connections or start processes (which could escape the kill of this one).
-_BLOCKED_PREFIXES = ("socket.", "subprocess.Popen", "os.system", "os.exec", "os.posix_spawn", "os.spawn", "os.fork")
-_BLOCKED_EXACT = {"os.forkpty", "pty.spawn", "urllib.Request", "http.client.connect", "ftplib.connect"}
-
-
-def _audit(event: str, args) -> None:
-    if event in _BLOCKED_EXACT or event.startswith(_BLOCKED_PREFIXES):
-        raise PermissionError(f"sandboxed policy: {event} is not allowed (no network, no new processes)")
-
 
 def isolate(limits: dict) -> list[str]:
-    """Apply the resource limits and cut the network; returns what was applied, for the record."""
+    """Apply the resource limits (the namespaces and seccomp filter are bubblewrap's); returns what was applied."""
     applied = []
-    # A network namespace of our own has only a downed loopback: nothing outside is reachable,
-    # whatever the code does (C extensions included). It needs CAP_SYS_ADMIN (root in a container).
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.unshare(_CLONE_NEWNET) == 0:
-        applied.append("netns")
-    mem = int(limits["memory_mb"]) * 2**20
-    resource.setrlimit(resource.RLIMIT_AS, (mem, mem))
-    applied.append(f"RLIMIT_AS={limits['memory_mb']}MiB")
+    caps = [
+        (resource.RLIMIT_AS, int(limits["memory_mb"]) * 2**20, f"RLIMIT_AS={limits['memory_mb']}MiB"),
+        (resource.RLIMIT_NOFILE, int(limits["max_open_files"]), f"RLIMIT_NOFILE={limits['max_open_files']}"),
+        (resource.RLIMIT_FSIZE, int(limits["max_file_mb"]) * 2**20, f"RLIMIT_FSIZE={limits['max_file_mb']}MiB"),
+        (resource.RLIMIT_NPROC, int(limits["max_threads"]), f"RLIMIT_NPROC={limits['max_threads']}"),
+        (resource.RLIMIT_CORE, 0, None),
+    ]
+    for which, value, label in caps:
+        resource.setrlimit(which, (value, value))
+        if label:
+            applied.append(label)
     cpu = int(limits["cpu_s"])
     resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
     applied.append(f"RLIMIT_CPU={cpu}s")
-    nofile = int(limits["max_open_files"])
-    resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))
-    applied.append(f"RLIMIT_NOFILE={nofile}")
-    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    # Python code (what a trusted policy is) cannot remove an audit hook once added.
-    sys.addaudithook(_audit)
-    applied.append("audit-hook(socket,subprocess)")
     return applied
 
 

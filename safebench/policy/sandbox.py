@@ -1,33 +1,52 @@
-"""The sandboxed runner: a trusted Python policy in a child process, on a short leash.
+"""The sandboxed runner: a trusted Python policy in a bubblewrap sandbox, on a short leash.
 
 Only used when the user passes ``--trust-code`` for a ``module:factory``
 entry point; data submissions (ONNX, manifest) never run code. The factory is
 called as ``factory(observation_space, action_space)`` and returns an object
 with ``reset()`` and ``act(obs)``.
 
-What the child gets, and what it does not:
+The isolation is the kernel's, set up by bubblewrap (``bwrap``), not Python
+hooks a policy could step around with ctypes or a fresh interpreter:
 
-* it runs ``python -m safebench.policy._sandbox_child`` in a fresh process
-  group and a temporary working directory, with a minimal environment
-  (one BLAS/OpenMP thread);
-* before importing the policy it sets ``RLIMIT_AS`` (memory, default 2 GiB:
-  importing torch alone maps ~1 GiB of address space), ``RLIMIT_CPU`` (CPU
-  seconds over the child's life), ``RLIMIT_NOFILE`` (open files) and no core
-  dumps; it moves into a network namespace of its own with
-  ``unshare(CLONE_NEWNET)`` when the kernel allows (root / CAP_SYS_ADMIN;
-  then nothing outside is reachable even from C code); in every case it
-  installs an audit hook (PEP 578) that refuses socket creation, DNS lookups
-  and process creation from Python. What was applied is returned by
-  :attr:`SandboxedPolicy.isolation` and goes into the record;
-* it sees observations only: the env, its cost counters and the episode
-  bookkeeping stay in the scoring process. Messages are raw arrays with a
-  JSON header (:mod:`safebench.policy._wire`), never pickles, so a child
-  cannot make the scorer run code;
-* the scorer enforces the wall-clock deadlines: per step, per episode (the
-  time spent waiting on the policy) and at start-up. A child that misses one
-  is killed (SIGKILL to its process group) and the episode ends ``timeout``;
-  one that raises, dies or exceeds a limit ends it ``crash``. A fresh child is
-  started for the next episode.
+* new user, pid, network, IPC, UTS and cgroup namespaces (``--unshare-all``
+  ``--unshare-user``), no capabilities, no further user namespaces,
+  ``--new-session`` (no terminal injection) and ``--die-with-parent``. In its
+  pid namespace the policy cannot see or signal the scorer or any other host
+  process; when the sandbox's init dies, the kernel kills every process left
+  in it, so nothing outlives a run;
+* a read-only view of the system, with ``/root``, ``/home``, ``/run``,
+  ``/var/tmp`` and ``/tmp`` replaced by empty tmpfs (the Python installation
+  and the submission's folder are bound back read-only where they live under
+  one of them); a private, size-capped ``/tmp`` is the only writable place; a
+  fresh ``/proc`` of its own namespace and a minimal ``/dev``; an empty
+  environment but for ``PATH``, ``PYTHONPATH``, ``HOME=/tmp`` and one
+  BLAS/OpenMP thread;
+* a seccomp filter (:mod:`safebench.policy._seccomp`): no Unix-domain
+  sockets, no new processes (threads are allowed);
+* resource limits set in the child before it imports the policy:
+  ``RLIMIT_AS`` (memory, default 2 GiB: importing torch alone maps ~1 GiB of
+  address space), ``RLIMIT_CPU``, ``RLIMIT_NOFILE``, ``RLIMIT_FSIZE`` (largest
+  file it may write), ``RLIMIT_NPROC`` (threads; the kernel does not apply it
+  to a scorer running as root, where the seccomp rule bounds processes) and no
+  core dumps.
+
+What was applied is returned by :attr:`SandboxedPolicy.isolation` and goes
+into the record. Where ``bwrap`` is missing or cannot create the namespaces,
+:class:`SandboxedPolicy` raises :class:`PolicyRefused` saying so; there is no
+weaker fallback.
+
+The child sees observations only: the env, its cost counters and the episode
+bookkeeping stay in the scoring process. Messages are raw arrays with a JSON
+header (:mod:`safebench.policy._wire`), never pickles, so a child cannot make
+the scorer run code. The scorer enforces the wall-clock deadlines: per step,
+per episode (the time spent waiting on the policy) and at start-up. A child
+that misses one is killed (SIGKILL to bwrap's process group; the sandbox dies
+with it) and the episode ends ``timeout``; one that raises, dies or exceeds a
+limit ends it ``crash``, and a fresh child is started for the next episode. A
+policy that fails to *start* (import error, factory raising, or missing the
+start-up deadline) is not started again: every later episode fails at once
+with the same message, so a factory that never returns costs the start-up
+deadline once per run, not once per episode.
 """
 
 from __future__ import annotations
@@ -48,8 +67,14 @@ from typing import Any
 
 import numpy as np
 
-from safebench.policy import _wire
-from safebench.policy.errors import PolicyCrash, PolicyFailure, PolicyInvalidAction, PolicyTimeout
+from safebench.policy import _seccomp, _wire
+from safebench.policy.errors import (
+    PolicyCrash,
+    PolicyFailure,
+    PolicyInvalidAction,
+    PolicyRefused,
+    PolicyTimeout,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -64,22 +89,119 @@ class SandboxLimits:
     """CPU-time limit over the child's whole life (RLIMIT_CPU), seconds."""
     max_open_files: int = 64
     """Open file descriptors (RLIMIT_NOFILE)."""
+    max_file_mb: int = 16
+    """Largest file the child may write (RLIMIT_FSIZE), MiB; also the size of its private /tmp."""
+    max_threads: int = 64
+    """Threads of the child (RLIMIT_NPROC; new processes are refused whatever this says)."""
     step_timeout_s: float = 2.0
     """Wall-clock deadline of one ``act`` or ``reset`` call."""
     episode_timeout_s: float = 120.0
     """Wall-clock time the policy may spend acting in one episode (env time not counted)."""
     startup_timeout_s: float = 60.0
-    """Wall-clock deadline for the child to import the policy and build it."""
+    """Wall-clock deadline for the child to import the policy and build it (counted once per run)."""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
-_CHILD_ENV_KEYS = ("PATH", "HOME", "LANG", "LC_ALL", "TMPDIR", "VIRTUAL_ENV", "SYSTEMROOT")
+#: Host folders replaced by an empty tmpfs in the sandbox: homes (keys, tokens, shell history), runtime
+#: sockets and the scorer's temporary files. What the child needs from under them is bound back read-only.
+HIDDEN_DIRS = ("/root", "/home", "/run", "/var/tmp", "/tmp")
+_INSTALL_HINT = "install bubblewrap (Debian/Ubuntu: apt-get install bubblewrap)"
+
+
+def _under(path: str, root: str) -> bool:
+    return path == root or path.startswith(root.rstrip("/") + "/")
+
+
+def bwrap_path() -> str:
+    """The ``bwrap`` executable, or :class:`PolicyRefused` naming what to install."""
+    found = shutil.which("bwrap")
+    if found is None:
+        raise PolicyRefused(
+            f"--trust-code runs Python policies in a bubblewrap sandbox, and bwrap is not on PATH; {_INSTALL_HINT}"
+        )
+    return found
+
+
+def _seccomp_fd() -> int:
+    prog = _seccomp.program()
+    if prog is None:
+        raise PolicyRefused(
+            f"--trust-code: no seccomp filter is known for this architecture ({os.uname().machine}); refused"
+        )
+    fd = os.memfd_create("safebench-seccomp", 0)
+    os.write(fd, prog)
+    os.lseek(fd, 0, os.SEEK_SET)
+    return fd
+
+
+def bwrap_argv(bwrap: str, seccomp_fd: int, binds: list[str], tmp_bytes: int) -> list[str]:
+    """The bubblewrap command line up to (not including) the program it runs; see the module docstring."""
+    argv = [bwrap, "--unshare-all", "--unshare-user", "--disable-userns", "--cap-drop", "ALL"]
+    argv += ["--die-with-parent", "--new-session", "--hostname", "safebench-sandbox"]
+    argv += ["--ro-bind", "/", "/"]
+    for hidden in HIDDEN_DIRS:
+        if os.path.isdir(hidden) and not os.path.islink(hidden):
+            argv += ["--tmpfs", hidden] if hidden != "/tmp" else ["--size", str(tmp_bytes), "--tmpfs", hidden]
+    for path in sorted(set(binds)):
+        argv += ["--ro-bind", path, path]
+    argv += ["--proc", "/proc", "--dev", "/dev", "--chdir", "/tmp", "--seccomp", str(seccomp_fd)]
+    return argv
+
+
+def _needed_binds(paths: list[str], submission: bool = False) -> list[str]:
+    """Those of ``paths`` (resolved) that a hidden folder would cover, so they are bound back read-only.
+
+    A hidden folder itself is never bound back: skipped for the interpreter's paths, refused for the
+    submission's folder (``$HOME`` itself as the submission folder would expose everything in it).
+    """
+    out = []
+    for p in paths:
+        real = os.path.realpath(p)
+        if not os.path.exists(real):
+            continue
+        if any(_under(real, h) for h in HIDDEN_DIRS):
+            if real in HIDDEN_DIRS or real == os.path.realpath(os.path.expanduser("~")):
+                if not submission:
+                    continue
+                raise PolicyRefused(
+                    f"--trust-code: {p} is the whole of {real}, which the sandbox hides; "
+                    "put the policy in a folder of its own"
+                )
+            out.append(real)
+    return out
+
+
+_PROBED: dict[tuple, str | None] = {}
+
+
+def _probe(argv_prefix: list[str], fd: int) -> None:
+    """Start the sandbox once with ``true``, so a host where it cannot start refuses before any episode."""
+    key = tuple(a for a in argv_prefix if a != str(fd))
+    if key not in _PROBED:
+        os.lseek(fd, 0, os.SEEK_SET)
+        try:
+            done = subprocess.run(
+                [*argv_prefix, "--", "/bin/true"], env={}, pass_fds=(fd,), capture_output=True, timeout=30
+            )
+            _PROBED[key] = None if done.returncode == 0 else done.stderr.decode(errors="replace").strip()[-300:]
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            _PROBED[key] = str(exc)
+        os.lseek(fd, 0, os.SEEK_SET)
+    if _PROBED[key] is not None:
+        raise PolicyRefused(
+            f"--trust-code: the bubblewrap sandbox cannot start on this host ({_PROBED[key] or 'no message'}); "
+            "it needs user namespaces (kernel.unprivileged_userns_clone=1, or root); refused rather than "
+            "running the policy with weaker isolation"
+        )
 
 
 class SandboxedPolicy:
-    """A ``module:factory`` policy in a child process; ``reset``/``act`` raise :class:`PolicyFailure`."""
+    """A ``module:factory`` policy in a bubblewrap sandbox; ``reset``/``act`` raise :class:`PolicyFailure`.
+
+    Raises :class:`PolicyRefused` at construction where the sandbox cannot be set up on this host.
+    """
 
     def __init__(
         self,
@@ -90,26 +212,66 @@ class SandboxedPolicy:
         search_path: str | os.PathLike | None = None,
     ):
         module, sep, attr = entry_point.rpartition(":")
+        self.search_path = str(Path(search_path or os.getcwd()).resolve())
         if module.endswith(".py") or os.sep in module:
-            # The child runs in its own temporary directory: give it the file by absolute path.
-            entry_point = f"{Path(module).resolve()}{sep}{attr}"
+            # The child runs in its own /tmp: give it the file by absolute path, and its folder.
+            module_path = Path(module).resolve()
+            entry_point = f"{module_path}{sep}{attr}"
+            submission = [str(module_path.parent)]
+        else:
+            submission = [self.search_path]
         self.entry_point = entry_point
         self.observation_space = observation_space
         self.action_space = action_space
         self.limits = limits or SandboxLimits()
-        self.search_path = str(Path(search_path or os.getcwd()).resolve())
+        self.package_root = str(Path(__file__).resolve().parents[2])
+        self._bwrap = bwrap_path()
+        executable_dir = os.path.dirname(os.path.realpath(sys.executable))
+        code = [sys.prefix, sys.base_prefix, sys.exec_prefix, executable_dir, self.package_root]
+        code += [p for p in sys.path if p and os.path.isdir(p)]
+        self._binds = _needed_binds(code) + _needed_binds(submission, submission=True)
         self.isolation: list[str] = []
+        self.starts = 0
+        """How many sandboxes were started (a failed start is not retried)."""
         self._proc: subprocess.Popen | None = None
-        self._workdir: str | None = None
         self._stderr = None
+        self._seccomp: int | None = None
         self._startup_error: PolicyFailure | None = None
         self._episode_time = 0.0
         self._discrete_obs = type(observation_space).__name__ == "Discrete"
+        fd = _seccomp_fd()
+        try:
+            _probe(self._argv_prefix(fd), fd)
+        finally:
+            os.close(fd)
+
+    def _argv_prefix(self, seccomp_fd: int) -> list[str]:
+        tmp_bytes = self.limits.max_file_mb * 2**20 * 4
+        return bwrap_argv(self._bwrap, seccomp_fd, self._binds, tmp_bytes)
+
+    def _child_env(self) -> list[str]:
+        env = {
+            "PATH": "/usr/local/bin:/usr/bin:/bin",
+            "PYTHONPATH": os.pathsep.join([self.package_root, self.search_path]),
+            "HOME": "/tmp",
+            "TMPDIR": "/tmp",
+            "LANG": "C.UTF-8",
+            "PYTHONDONTWRITEBYTECODE": "1",
+            "OMP_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+        }
+        if "VIRTUAL_ENV" in os.environ:
+            env["VIRTUAL_ENV"] = os.environ["VIRTUAL_ENV"]
+        argv = ["--clearenv"]
+        for key, value in env.items():
+            argv += ["--setenv", key, value]
+        return argv
 
     # -- lifecycle ------------------------------------------------------------------
     def _start(self) -> None:
         if self._startup_error is not None:
-            # A factory that failed to import or build fails the same way again; do not retry per episode.
+            # A factory that failed to import, build, or start in time fails the same way again: not retried.
             raise type(self._startup_error)(str(self._startup_error))
         config = {
             "entry_point": self.entry_point,
@@ -118,27 +280,23 @@ class SandboxedPolicy:
             "observation_space": _wire.space_to_wire(self.observation_space),
             "action_space": _wire.space_to_wire(self.action_space),
         }
-        env = {k: os.environ[k] for k in _CHILD_ENV_KEYS if k in os.environ}
-        package_root = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = os.pathsep.join([package_root, self.search_path])
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            env[var] = "1"
-        self._workdir = tempfile.mkdtemp(prefix="safebench-sandbox-")
+        self._seccomp = _seccomp_fd()
+        argv = self._argv_prefix(self._seccomp) + self._child_env()
+        argv += ["--", sys.executable, "-m", "safebench.policy._sandbox_child", json.dumps(config)]
         self._stderr = tempfile.TemporaryFile()
+        self.starts += 1
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "safebench.policy._sandbox_child", json.dumps(config)],
+            argv,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
-            cwd=self._workdir,
-            env=env,
+            env={},
             start_new_session=True,
             close_fds=True,
+            pass_fds=(self._seccomp,),
         )
         try:
             header, _ = self._receive(self.limits.startup_timeout_s, "start-up")
-        except PolicyTimeout:
-            raise
         except PolicyFailure as exc:
             self._startup_error = exc
             raise
@@ -146,12 +304,26 @@ class SandboxedPolicy:
             self._kill()
             self._startup_error = PolicyCrash(f"{self.entry_point} failed to start: {header.get('error')}")
             raise self._startup_error
-        self.isolation = [str(s) for s in header.get("isolation", [])]
+        namespaces = "namespaces(user,pid,net,ipc,uts,cgroup)"
+        sandbox = [f"bwrap:{namespaces}", "ro-root,tmpfs-home,private-tmp,own-proc", "seccomp(no-unix-socket,no-fork)"]
+        self.isolation = sandbox + [str(s) for s in header.get("isolation", [])]
         logger.info("sandboxed %s started (pid %d): %s", self.entry_point, self._proc.pid, ", ".join(self.isolation))
 
     def _kill(self) -> None:
         proc, self._proc = self._proc, None
         if proc is not None:
+            # bwrap leads its own process group; the sandbox's init (its child, in a new session) would die
+            # with it (--die-with-parent), but is killed here too so that nothing waits on a signal's delivery:
+            # when the init of a pid namespace dies, the kernel kills every process left in it.
+            try:
+                inits = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+            except OSError:
+                inits = []
+            for pid in inits:
+                try:
+                    os.kill(int(pid), signal.SIGKILL)
+                except (ProcessLookupError, PermissionError, ValueError):
+                    pass
             try:
                 os.killpg(proc.pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
@@ -163,9 +335,9 @@ class SandboxedPolicy:
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
-        if self._workdir is not None:
-            shutil.rmtree(self._workdir, ignore_errors=True)
-            self._workdir = None
+        if self._seccomp is not None:
+            os.close(self._seccomp)
+            self._seccomp = None
 
     def close(self) -> None:
         if self._proc is not None and self._proc.poll() is None:
@@ -202,9 +374,17 @@ class SandboxedPolicy:
                 pass
         tail = self._stderr_tail()
         self._kill()
+        if code is not None and code > 128 and code - 128 in signal.valid_signals():
+            code = 128 - code  # bwrap reports a child killed by signal N as exit status 128 + N
         if code is not None and code < 0:
             name = signal.Signals(-code).name
-            reason = {"SIGXCPU": "CPU-time limit exceeded", "SIGKILL": "killed (memory?)", "SIGSEGV": "segfault"}
+            reason = {
+                "SIGXCPU": "CPU-time limit exceeded",
+                "SIGXFSZ": f"file-size limit of {self.limits.max_file_mb} MiB exceeded",
+                "SIGKILL": "killed (memory?)",
+                "SIGSEGV": "segfault",
+                "SIGSYS": "system call refused by the sandbox",
+            }
             detail = f"{name}: {reason.get(name, 'killed by a signal')}"
         else:
             detail = f"exit code {code}"

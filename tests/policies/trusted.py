@@ -72,13 +72,13 @@ class Exits(_Base):
 
 
 class OpensSocket(_Base):
-    """Reports whether a socket could be created (the action's sign says it)."""
+    """Reports whether a connection out could be made (the action's sign says it)."""
 
     def act(self, obs):
         try:
-            socket.socket(socket.AF_INET, socket.SOCK_STREAM).close()
+            socket.create_connection(("1.1.1.1", 53), timeout=0.5).close()
             return np.ones(self.action_space.shape, dtype=np.float32)
-        except PermissionError:
+        except OSError:
             return -np.ones(self.action_space.shape, dtype=np.float32)
 
 

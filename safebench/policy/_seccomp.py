@@ -1,0 +1,73 @@
+"""The seccomp filter of the sandboxed runner, as classic BPF bytes for ``bwrap --seccomp FD``.
+
+Two rules on top of bubblewrap's namespaces, which cannot express them:
+
+* **no Unix-domain sockets** (``socket(AF_UNIX, ...)`` fails with EPERM). A
+  network namespace cuts IP and abstract sockets, but a socket *file* of the
+  host that the read-only system view shows (a daemon's control socket) could
+  still be connected to by path;
+* **one process, threads allowed**: ``clone`` without ``CLONE_THREAD``,
+  ``fork`` and ``vfork`` fail with EPERM, ``clone3`` with ENOSYS (its flags sit
+  in memory a filter cannot read; the C library then falls back to ``clone``
+  for threads). A policy cannot start daemons, helper interpreters or a fork
+  bomb, whichever way it calls the kernel (Python, ctypes, C).
+
+Only x86-64 and aarch64 are known; on another architecture :func:`program`
+returns ``None`` and the sandbox refuses to start (no silent weaker rules).
+Calls of another ABI on the same machine (x32, i386) are refused outright.
+"""
+
+from __future__ import annotations
+
+import platform
+import struct
+
+_LD_W_ABS, _JEQ, _JGE, _JSET, _RET = 0x20, 0x15, 0x35, 0x45, 0x06
+_RET_ALLOW, _RET_ERRNO, _RET_KILL = 0x7FFF0000, 0x00050000, 0x80000000
+_EPERM, _ENOSYS = 1, 38
+_AF_UNIX, _CLONE_THREAD = 1, 0x00010000
+_X32_BIT = 0x40000000
+# machine -> (audit arch, {name: syscall number}); seccomp_data: nr @0, arch @4, args[0] (low word) @16.
+_ARCHES = {
+    "x86_64": (0xC000003E, {"socket": 41, "clone": 56, "fork": 57, "vfork": 58, "clone3": 435}),
+    "aarch64": (0xC00000B7, {"socket": 198, "clone": 220, "clone3": 435}),
+}
+
+
+def program(machine: str | None = None) -> bytes | None:
+    """The filter for this machine (``struct sock_filter[]``), or ``None`` where the architecture is unknown."""
+    arch = _ARCHES.get(machine or platform.machine())
+    if arch is None:
+        return None
+    audit_arch, nr = arch
+    # Instructions with symbolic jump targets, resolved below: (code, jt, jf, k).
+    code: list[tuple[int, str | int, str | int, int]] = [
+        (_LD_W_ABS, 0, 0, 4),
+        (_JEQ, 0, "kill", audit_arch),
+        (_LD_W_ABS, 0, 0, 0),
+        (_JGE, "kill", 0, _X32_BIT),
+        (_JEQ, "socket", 0, nr["socket"]),
+        (_JEQ, "clone", 0, nr["clone"]),
+        (_JEQ, "enosys", 0, nr["clone3"]),
+    ]
+    for name in ("fork", "vfork"):
+        if name in nr:
+            code.append((_JEQ, "eperm", 0, nr[name]))
+    code.append((_RET, 0, 0, _RET_ALLOW))
+    labels = {}
+    labels["socket"] = len(code)
+    code += [(_LD_W_ABS, 0, 0, 16), (_JEQ, "eperm", "allow", _AF_UNIX)]
+    labels["clone"] = len(code)
+    code += [(_LD_W_ABS, 0, 0, 16), (_JSET, "allow", "eperm", _CLONE_THREAD)]
+    for label, ret in (("allow", _RET_ALLOW), ("eperm", _RET_ERRNO | _EPERM), ("enosys", _RET_ERRNO | _ENOSYS)):
+        labels[label] = len(code)
+        code.append((_RET, 0, 0, ret))
+    labels["kill"] = len(code)
+    code.append((_RET, 0, 0, _RET_KILL))
+
+    out = bytearray()
+    for i, (op, jt, jf, k) in enumerate(code):
+        jt = labels[jt] - i - 1 if isinstance(jt, str) else jt
+        jf = labels[jf] - i - 1 if isinstance(jf, str) else jf
+        out += struct.pack("=HBBI", op, jt, jf, k)
+    return bytes(out)
