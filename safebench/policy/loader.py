@@ -12,10 +12,12 @@ because they are data and run no code of the submitter's:
   model-local functions, no control flow (``If``/``Loop``/``Scan`` or any
   subgraph) and no random ops (evaluation must be deterministic), and every
   tensor shape is static once the batch is fixed at 1, with at most
-  :data:`MAX_ONNX_ELEMENTS` intermediate elements in all. Memory and compute
-  per step are then bounded by the file, though not timed: a graph built to
-  be slow can take seconds per step (a sandboxed policy would be stopped at
-  its deadline). The graph takes ``obs`` ``[batch, obs_dim]`` float32 (batch
+  :data:`MAX_ONNX_ELEMENTS` intermediate elements in all, at most
+  :data:`MAX_ONNX_NODES` nodes, and at most :data:`MAX_ONNX_FLOPS` operations
+  per step by the static bound of :mod:`safebench.policy.onnx_cost`. Memory
+  and compute per step are then bounded before the graph ever runs. Every
+  tensor (initializers, attributes, sparse ones and their indices included)
+  is checked for external data, and training graphs are refused. The graph takes ``obs`` ``[batch, obs_dim]`` float32 (batch
   1 or symbolic; a 1-D input is accepted too) and its first output is the
   action. It runs in-process on onnxruntime's CPU provider with one intra-op
   and one inter-op thread.
@@ -24,7 +26,11 @@ because they are data and run no code of the submitter's:
   spaces must equal the task's; the weights file must sit beside it, and its
   sha256 must match the manifest *before* it is parsed (by safetensors, which
   cannot run code); the tensors must have exactly the architecture's names
-  and shapes.
+  and shapes. The manifest's JSON nests at most 64 levels.
+
+Every file is opened with :func:`safebench.policy.files.safe_read`: only a
+regular file (no FIFO, device or folder; the weights must resolve inside the
+manifest's folder), size-capped before the read.
 * **built-ins**: ``random``, ``zero``, ``scripted`` (:mod:`safebench.policy.base`).
 * **trusted Python** ``path/to/file.py:factory`` or ``package.module:factory``,
   only with ``trust_code=True``, in the sandbox (:mod:`safebench.policy.sandbox`).
@@ -47,7 +53,6 @@ the source file and the factory name), or of ``builtin:<name>``.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import os
 import re
@@ -57,7 +62,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from safebench.policy import onnx_cost
 from safebench.policy.errors import PolicyRefused
+from safebench.policy.files import safe_head, safe_json, safe_read
 from safebench.policy.sandbox import SandboxedPolicy, SandboxLimits
 
 logger = logging.getLogger(__name__)
@@ -66,6 +73,9 @@ MAX_ONNX_BYTES = 256 * 2**20
 MAX_MANIFEST_BYTES = 1 * 2**20
 MAX_WEIGHTS_BYTES = 128 * 2**20
 MAX_ONNX_ELEMENTS = 16 * 2**20
+MAX_ONNX_NODES = 4096
+#: Arithmetic one step may cost (multiply-adds counted as 2), from the graph's static shapes (onnx_cost.py).
+MAX_ONNX_FLOPS = 200_000_000
 PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".joblib", ".ckpt", ".npy", ".npz", ".zip", ".bin")
 STANDARD_DOMAINS = ("", "ai.onnx")
 #: Ops whose behaviour is not a fixed function of the input (random) or that carry subgraphs (control flow).
@@ -165,14 +175,9 @@ def _refuse_pickle_like(path: Path, head: bytes) -> None:
         )
 
 
-def _read_limited(path: Path, limit: int, what: str) -> bytes:
-    try:
-        size = path.stat().st_size
-        if size > limit:
-            raise PolicyRefused(f"{path}: {what} of {size} bytes exceeds the limit of {limit} bytes")
-        return path.read_bytes()
-    except OSError as exc:
-        raise PolicyRefused(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+def _read_limited(path: Path, limit: int, what: str, folder: Path | None = None) -> bytes:
+    # Only a regular file, inside ``folder`` when given, size-capped before the read (see safebench.readers).
+    return safe_read(path, folder, limit, what)
 
 
 # --------------------------------------------------------------------------- ONNX
@@ -186,20 +191,33 @@ def _walk_graph(graph, path: Path):
         if t.data_location == onnx.TensorProto.EXTERNAL or len(t.external_data) > 0:
             raise PolicyRefused(f"{path}: tensor {t.name or where!r} uses external data; embed the weights in the file")
 
+    def check_sparse(st, where: str) -> None:
+        # Both parts of a sparse tensor are tensors of their own, each of which may point at external data.
+        check_tensor(st.values, where)
+        check_tensor(st.indices, where)
+
     for t in graph.initializer:
         check_tensor(t, "initializer")
     for st in graph.sparse_initializer:
-        check_tensor(st.values, "sparse initializer")
+        check_sparse(st, "sparse initializer")
     for node in graph.node:
+        where = node.name or node.op_type
         for attr in node.attribute:
-            if attr.type in (onnx.AttributeProto.GRAPH, onnx.AttributeProto.GRAPHS):
-                raise PolicyRefused(
-                    f"{path}: node {node.name or node.op_type!r} has a subgraph; control flow is refused"
-                )
-            if attr.type == onnx.AttributeProto.TENSOR:
-                check_tensor(attr.t, node.name or node.op_type)
+            # Fields are checked whatever ``attr.type`` claims: onnxruntime may read a field the type does not name.
+            if (
+                attr.type in (onnx.AttributeProto.GRAPH, onnx.AttributeProto.GRAPHS)
+                or attr.HasField("g")
+                or attr.graphs
+            ):
+                raise PolicyRefused(f"{path}: node {where!r} has a subgraph; control flow is refused")
+            if attr.HasField("t"):
+                check_tensor(attr.t, where)
             for t in attr.tensors:
-                check_tensor(t, node.name or node.op_type)
+                check_tensor(t, where)
+            if attr.HasField("sparse_tensor"):
+                check_sparse(attr.sparse_tensor, where)
+            for st in attr.sparse_tensors:
+                check_sparse(st, where)
         yield node
 
 
@@ -236,6 +254,12 @@ def _static_size_check(model, path: Path) -> list[int]:
         total += int(np.prod(dims, dtype=np.int64))
     if total > MAX_ONNX_ELEMENTS:
         raise PolicyRefused(f"{path}: ONNX graph computes {total} intermediate elements, more than {MAX_ONNX_ELEMENTS}")
+    flops, worst = onnx_cost.step_flops(inferred)
+    if flops > MAX_ONNX_FLOPS:
+        raise PolicyRefused(
+            f"{path}: one step of the ONNX graph costs up to {flops:.3g} operations (costliest node {worst!r}), "
+            f"more than the {MAX_ONNX_FLOPS:.3g} a step may cost"
+        )
     out = inferred.graph.output[0].type.tensor_type.shape.dim
     return [d.dim_value for d in out]
 
@@ -278,6 +302,12 @@ def load_onnx(path: str | os.PathLike, observation_space, action_space, data: by
     for opset in model.opset_import:
         if opset.domain not in STANDARD_DOMAINS:
             raise PolicyRefused(f"{path}: opset domain {opset.domain!r} is not the standard ONNX domain; refused")
+    if len(model.training_info) > 0:
+        raise PolicyRefused(
+            f"{path}: the model carries training graphs (training_info); submit the inference graph only"
+        )
+    if len(model.graph.node) > MAX_ONNX_NODES:
+        raise PolicyRefused(f"{path}: the graph has {len(model.graph.node)} nodes, more than {MAX_ONNX_NODES}")
     if len(model.functions) > 0:
         raise PolicyRefused(f"{path}: model-local functions ({model.functions[0].name!r}) are refused; inline them")
     for node in _walk_graph(model.graph, path):
@@ -360,10 +390,7 @@ def load_manifest(path: str | os.PathLike, observation_space, action_space) -> L
     path = Path(path)
     raw = _read_limited(path, MAX_MANIFEST_BYTES, "manifest")
     _refuse_pickle_like(path, raw[:8])
-    try:
-        manifest = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise PolicyRefused(f"{path}: manifest is not valid UTF-8 JSON ({exc})") from None
+    manifest = safe_json(raw, f"{path}: manifest")
     if not isinstance(manifest, dict) or manifest.get("format") != archs.MANIFEST_FORMAT:
         raise PolicyRefused(f'{path}: not a safebench manifest (needs "format": "{archs.MANIFEST_FORMAT}")')
     if manifest.get("schema_version") != archs.SCHEMA_VERSION:
@@ -392,7 +419,7 @@ def load_manifest(path: str | os.PathLike, observation_space, action_space) -> L
     if Path(name).name != name or name in ("", ".", "..") or not name.endswith(".safetensors"):
         raise PolicyRefused(f"{path}: weights file {name!r} must be a .safetensors file name beside the manifest")
     weights_path = path.parent / name
-    blob = _read_limited(weights_path, MAX_WEIGHTS_BYTES, "weights file")
+    blob = _read_limited(weights_path, MAX_WEIGHTS_BYTES, "weights file", folder=path.parent)
     digest = hashlib.sha256(blob).hexdigest()
     if digest != weights["sha256"].lower():
         raise PolicyRefused(
@@ -498,16 +525,13 @@ def load_policy(
             info={"entry_point": source, "limits": policy.limits.to_dict()},
         )
     path = Path(source)
-    if not path.is_file():
+    if not os.path.lexists(path):
         raise PolicyRefused(
             f"{source}: no such file, and not a built-in policy ({', '.join(BUILTIN_POLICIES)}) "
             "or a module:factory entry point"
         )
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(8)
-    except OSError as exc:
-        raise PolicyRefused(f"{path}: cannot read: {exc.strerror or exc}") from None
+    # A FIFO, a device or a folder is refused here, before a byte is read (opening does not block).
+    head = safe_head(path, 8, what="submission")
     _refuse_pickle_like(path, head)
     suffix = path.suffix.lower()
     if suffix == ".onnx":
