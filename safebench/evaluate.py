@@ -211,8 +211,8 @@ def evaluate(
         seeds_block = {"root": int(root_seed), "episodes": seeds}
         if out_dir is not None and skip_existing:
             name = results.record_name(task.hash, loaded.hash, seeds_block)
-            if results.record_exists(out_dir, name):
-                stored = results.read_record(results.record_path(out_dir, name))
+            stored = results.existing_record(out_dir, name)  # a corrupt one is moved aside (warning) and re-scored
+            if stored is not None:
                 # The name does not cover the agent label or the training block: a stored record of the same
                 # policy, task and seeds made for another agent or run must not be handed back as this one.
                 if stored["policy"].get("agent") != agent or (training is not None and stored["training"] != training):

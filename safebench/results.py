@@ -5,7 +5,7 @@ policy) scored on one task with one set of evaluation seeds. Its record is
 the only thing reports are made from, so it carries everything needed to
 rebuild a table and to say where a number came from.
 
-Record format (schema version 1)
+Record format (schema version 2)
 --------------------------------
 
 One UTF-8 JSON object per file, keys sorted, 2-space indent, no NaN/Infinity,
@@ -13,8 +13,9 @@ named ``<name>.json`` where ``name = record_name(task hash, policy hash, seeds,
 suite version)`` (the first 24 hex digits of a sha256; re-scoring the same
 policy on the same task and seeds with the same suite gives the same name)::
 
-    schema_version  1
+    schema_version  2
     name            the record name (also the file stem)
+    digest          sha256 of the record's canonical JSON without this field (safebench.integrity)
     task            {id, hash (TaskSpec.hash), spec (TaskSpec.to_dict()), tags, cost_limits {term: d}}
     policy          {name, hash (sha256 of the submitted bytes or of the exported policy),
                      format ("onnx" | "manifest" | "python" | "builtin" | ...), agent (baseline name or null)}
@@ -42,9 +43,21 @@ Records are immutable: ``write_record`` refuses to replace an existing record
 leaves the existing file untouched and returns its path — this is how a sweep
 skips finished jobs (check ``record_exists`` first to skip the work itself).
 
+Writing refuses a record with a non-finite number, an integer beyond 64
+bits or nesting deeper than 32 levels, and stamps its digest.
+
 Reading checks the schema version: a newer version is refused (upgrade
 safebench), an older one is migrated where a migration exists and otherwise
-refused, each with a ``RecordError`` that names the file.
+refused, each with a ``RecordError`` that names the file. Schema 1 records
+(before digests) migrate to schema 2 with ``digest: null`` and are marked
+``_unsigned``: still read and shown, checked for consistency but not for a
+digest. A record is then checked as :mod:`safebench.integrity` describes:
+bounded size (:data:`MAX_RECORD_BYTES`) and depth, finite numbers, its digest,
+its own consistency and its file name; one that fails is a ``RecordError``
+(``RecordTampered`` for an edited one), so a report skips it with a named
+warning. :func:`existing_record` is how a job finds its record on resume: a
+corrupt or tampered file is moved aside (``.<name>.json.corrupt-<random>``)
+and the job runs again.
 """
 
 from __future__ import annotations
@@ -65,11 +78,14 @@ from pathlib import Path
 from typing import Any
 
 import safebench
+from safebench import integrity
 from safebench.metrics import summarize_episodes
+from safebench.readers import FileRefused, json_depth_exceeds, read_regular
 
 logger = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+MAX_RECORD_BYTES = 64 * 2**20
 STATUSES = ("ok", "timeout", "crash", "invalid_action", "diverged")
 NAME_LENGTH = 24
 PROVENANCE_PACKAGES = ("mujoco", "gymnasium", "numpy", "torch", "robosuite", "onnxruntime", "python-fcl")
@@ -87,9 +103,14 @@ REQUIRED_KEYS = (
     "wall_time_s",
 )
 
+
+def _from_schema_1(record: dict[str, Any]) -> dict[str, Any]:
+    # Schema 1 had no digest: the record is read as it is, marked unsigned (its consistency is still checked).
+    return {**record, "schema_version": 2, "digest": None, "_unsigned": True}
+
+
 #: Migrations from an older schema version to the next one: ``{old_version: fn(record) -> record}``.
-#: Version 1 is the first, so there are none yet.
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _from_schema_1}
 
 
 class RecordError(ValueError):
@@ -98,6 +119,10 @@ class RecordError(ValueError):
 
 class RecordExistsError(RecordError, FileExistsError):
     """The record already exists; records are immutable."""
+
+
+class RecordTampered(RecordError):
+    """A record whose digest or internal consistency does not hold: it was edited after it was written."""
 
 
 class RecordWarning(UserWarning):
@@ -272,10 +297,15 @@ def build_record(
         "wall_time_s": float(wall_time_s),
     }
     _dumps(record, task.id)  # JSON-able and finite, or a clear error now rather than at write time
+    record["digest"] = integrity.record_digest(record)
     return record
 
 
 def _dumps(record: Mapping[str, Any], where: Any) -> str:
+    try:
+        integrity.check_numbers(dict(record), f"record {where}")
+    except integrity.IntegrityError as exc:
+        raise RecordError(str(exc)) from None
     try:
         return json.dumps(record, sort_keys=True, indent=2, allow_nan=False) + "\n"
     except ValueError as exc:
@@ -318,6 +348,9 @@ def write_record(directory: str | os.PathLike, record: Mapping[str, Any], *, exi
         raise RecordError(f"record has no valid name: {name!r}")
     if record.get("schema_version") != SCHEMA_VERSION:
         raise RecordError(f"record {name}: schema_version must be {SCHEMA_VERSION}")
+    # The writer stamps the digest of what it writes (a record built, then amended, is signed as written).
+    record = {k: v for k, v in record.items() if not k.startswith("_")}
+    record["digest"] = integrity.record_digest(record)
     text = _dumps(record, name)
     directory.mkdir(parents=True, exist_ok=True)
     final = record_path(directory, name)
@@ -391,23 +424,72 @@ def validate_record(record: Any, where: Any = "<record>") -> dict[str, Any]:
         raise RecordError(f"{where}: metrics and seeds must be objects")
     if record["training"] is not None and not isinstance(record["training"], dict):
         raise RecordError(f"{where}: training must be null or an object")
+    try:
+        integrity.check_numbers({k: v for k, v in record.items() if not k.startswith("_")}, "record")
+        if not record.get("_unsigned"):
+            digest = record.get("digest")
+            if not isinstance(digest, str):
+                raise integrity.RecordTampered("it has no digest")
+            if digest != integrity.record_digest(record):
+                raise integrity.RecordTampered("its content does not match its digest (edited after it was written)")
+        integrity.check_consistency(record)
+    except integrity.RecordTampered as exc:
+        raise RecordTampered(f"{where}: tampered: {exc}") from None
+    except integrity.IntegrityError as exc:
+        raise RecordError(f"{where}: out of range: {exc}") from None
     return record
+
+
+def _reject_constant(token: str) -> Any:
+    raise ValueError(f"{token} is not a finite number")
 
 
 def read_record(path: str | os.PathLike) -> dict[str, Any]:
     """Read and validate one record; ``RecordError`` naming the file if it is corrupt or unsupported."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RecordError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        data = read_regular(path, MAX_RECORD_BYTES, what="record")
+    except FileRefused as exc:
+        raise RecordError(str(exc)) from None
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise RecordError(f"{path}: not UTF-8 text ({exc.reason})") from exc
+    if json_depth_exceeds(text, integrity.MAX_DEPTH + 1):
+        raise RecordError(f"{path}: out of range: JSON nested deeper than {integrity.MAX_DEPTH} levels")
     try:
-        record = json.loads(text)
+        record = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise RecordError(f"{path}: corrupt JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from exc
-    return validate_record(record, path)
+    except (ValueError, RecursionError) as exc:  # NaN/Infinity, or an integer of more digits than Python parses
+        raise RecordError(f"{path}: out of range: {str(exc)[:120]}") from exc
+    record = validate_record(record, path)
+    if isinstance(record.get("name"), str) and record["name"] != path.stem:
+        raise RecordTampered(f"{path}: tampered: a copy of record {record['name']} under another name")
+    return record
+
+
+def quarantine(path: str | os.PathLike, reason: str) -> Path:
+    """Move a corrupt or tampered record aside (a hidden name readers ignore) so its job can write it again."""
+    path = Path(path)
+    aside = path.with_name(f".{path.name}.corrupt-{secrets.token_hex(4)}")
+    os.replace(path, aside)
+    message = f"record {path} was unreadable ({reason}); moved it to {aside.name} and the job runs again"
+    logger.info("%s", message)
+    warnings.warn(message, RecordWarning, stacklevel=3)
+    return aside
+
+
+def existing_record(directory: str | os.PathLike, name: str) -> dict[str, Any] | None:
+    """The stored record ``name`` of ``directory``, or None: absent, or corrupt/tampered (then moved aside)."""
+    path = record_path(directory, name)
+    if not os.path.lexists(path):
+        return None
+    try:
+        return read_record(path)
+    except RecordError as exc:
+        quarantine(path, str(exc).removeprefix(f"{path}: "))
+        return None
 
 
 def record_files(directory: str | os.PathLike, recursive: bool = False) -> list[Path]:

@@ -14,19 +14,25 @@ A **job** is (task, agent *or* policy, seed, budget tier). Running one:
    ``records/curves/<job id>.csv``, so the records folder is self-contained);
 4. a marker ``jobs/<job id>.json`` naming the record is written atomically.
 
-The record's ``policy.hash`` of a trained job is ``sha256("<submission
-sha256>:job:<job id>")`` (the submission's own sha256 is in
-``training.submission``): two jobs can export byte-identical policies (two
-agents whose multipliers never left 0 within a smoke budget), and each job
-must still get its own record and training block.
+The record's ``policy.hash`` of a trained job is ``sha256("job:<job id>")``
+(the submission's own sha256 is in ``training.submission``), so its record
+name is known before it trains and does not depend on where a wall-clock
+budget stopped the training: a job killed at any point and run again writes
+the same record name, never a second record. (Two jobs that export
+byte-identical policies still get a record each.)
 
-A job whose marker exists (and whose record is present) is skipped, so an
-interrupted sweep resumes by running it again. Before scoring, the job
-writes ``jobs/<job id>.pending.json`` with the record name it is about to
-write (the name is a function of task, policy hash and seeds); a job killed
-after its record but before its marker is finished from that on the next
-run instead of being trained again, so every job has exactly one record even
-when its training (stopped by the wall clock) would not repeat bit for bit.
+A job whose record is present and readable is skipped, so an interrupted
+sweep resumes by running it again. A record that is truncated, corrupt or
+fails its integrity checks is moved aside and its job runs again. Policy
+jobs (whose record name depends on the file's hash) also write
+``jobs/<job id>.pending.json`` with the record name before scoring.
+
+One sweep writes into an output folder at a time: :func:`run_sweep` holds an
+``fcntl`` lock on ``<out>/.sweep.lock`` (which holds the driver's pid), and a
+second sweep into the same folder is refused naming that pid. Pool workers
+end with the driver (``PR_SET_PDEATHSIG`` on Linux, else a watchdog thread on
+``getppid``), so a driver killed with SIGKILL leaves no worker (and so no
+resource tracker) behind to write into the folder later.
 
 The job id is a hash of the task spec hash, the agent and its resolved
 hyper-parameters (or the policy file's sha256), the seed, the tier, the
@@ -50,6 +56,7 @@ Executors share one method, ``run(jobs, out_dir, on_event) -> list[JobResult]``:
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -168,24 +175,35 @@ def _read_name(path: Path) -> str | None:
     return name if isinstance(name, str) else None
 
 
-def finished(out_dir: Path, job_id: str) -> str | None:
-    """The record name of a finished job, or None (no marker, or its record is gone).
+def trained_record_name(job: Job, job_id: str) -> str:
+    """The record name of a trained job: a function of the job alone (see the module docstring)."""
+    from safebench import results
+    from safebench.seeding import evaluation_seeds
+
+    task = registry.spec(job.task_id)
+    seeds = {"root": job.eval_root_seed, "episodes": evaluation_seeds(job.eval_root_seed, task.eval_episodes)}
+    return results.record_name(task.hash, _sha256(f"job:{job_id}"), seeds)
+
+
+def finished(out_dir: Path, job_id: str, job: Job | None = None) -> str | None:
+    """The record name of a finished job, or None (not run, or its record is gone, corrupt or tampered).
 
     A job that wrote its record but was killed before its marker is
-    finished here from its pending marker.
+    finished here (from its known record name, or its pending marker).
     """
     from safebench import results
 
     records = Path(out_dir) / RECORDS
-    name = _read_name(marker_path(out_dir, job_id))
-    if name is not None and results.record_exists(records, name):
-        return name
     pending = Path(out_dir) / JOBS / f"{job_id}.pending.json"
-    name = _read_name(pending)
-    if name is not None and results.record_exists(records, name):
-        atomic_write_text(marker_path(out_dir, job_id), pending.read_text())
-        pending.unlink(missing_ok=True)
-        return name
+    names = [_read_name(marker_path(out_dir, job_id)), _read_name(pending)]
+    if job is not None and job.agent is not None:
+        names.insert(0, trained_record_name(job, job_id))
+    for name in dict.fromkeys(n for n in names if n is not None):
+        if results.existing_record(records, name) is not None:
+            if job is not None and _read_name(marker_path(out_dir, job_id)) != name:
+                atomic_write_text(marker_path(out_dir, job_id), _marker_text(job, job_id, name))
+            pending.unlink(missing_ok=True)
+            return name
     return None
 
 
@@ -212,7 +230,7 @@ def run_job(job: Job, out_dir: str | os.PathLike, job_id: str | None = None) -> 
         job_id = job_id or job.id
     except Exception as exc:  # a bad job description is a failed job, reported by name
         return JobResult(job, job_id or "?", "failed", error=f"{type(exc).__name__}: {exc}")
-    name = finished(out, job_id)
+    name = finished(out, job_id, job)
     if name is not None:
         return JobResult(job, job_id, "skipped", record=name)
     try:
@@ -295,12 +313,10 @@ def _run(job: Job, job_id: str, out: Path) -> dict[str, Any]:
         shutil.copyfile(result.csv, curves / f"{job_id}.csv")
         csv = f"curves/{job_id}.csv"
     loaded = load_policy(source, task, *task_spaces(task), seed=job.eval_root_seed)
-    # Two jobs can export byte-identical policies (two agents whose multipliers never left 0 in a smoke
-    # budget, or a seed-free agent): the record's policy hash joins the submission's sha256 with the job id,
-    # so every job gets its own record and its own training block.
-    policy = LoadedPolicy(
-        loaded.policy, name=loaded.name, hash=_sha256(f"{loaded.hash}:job:{job_id}"), format=loaded.format
-    )
+    # The record's policy hash is the job's, not the exported bytes' (those are in training.submission): the
+    # record name is then fixed before training, whatever the wall clock let it do, and two jobs exporting
+    # byte-identical policies still get a record each.
+    policy = LoadedPolicy(loaded.policy, name=loaded.name, hash=_sha256(f"job:{job_id}"), format=loaded.format)
     training = {
         "agent": job.agent,
         "budget_tier": job.budget,
@@ -361,6 +377,29 @@ class InlineExecutor:
         return results
 
 
+def _die_with_driver(driver_pid: int) -> None:
+    """Pool-worker initializer: end this worker when the driver ends, however it ends (SIGKILL included)."""
+    import signal
+    import sys
+    import threading
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    else:
+
+        def watch() -> None:
+            while os.getppid() == driver_pid:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True, name="safebench-driver-watch").start()
+    if os.getppid() != driver_pid:  # the driver died before the death signal was armed
+        os._exit(1)
+
+
 def _pool_job(job: Job, out_dir: str, job_id: str) -> JobResult:
     logging.basicConfig(level=logging.WARNING)
     return run_job(job, out_dir, job_id)
@@ -372,12 +411,18 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None):
         self.workers = max(1, workers or os.cpu_count() or 1)
 
+    def pool(self, workers: int) -> cf.ProcessPoolExecutor:
+        """The worker pool: ``spawn`` processes that end with this driver."""
+        ctx = multiprocessing.get_context("spawn")  # no inherited torch/MuJoCo state, same on every OS
+        return cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_die_with_driver, initargs=(os.getpid(),)
+        )
+
     def run(self, jobs, out_dir, on_event):
         results: list[JobResult] = []
         if not jobs:
             return results
-        ctx = multiprocessing.get_context("spawn")  # no inherited torch/MuJoCo state, same on every OS
-        with cf.ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx) as pool:
+        with self.pool(min(self.workers, len(jobs))) as pool:
             pending: dict[cf.Future, Job] = {}
             queue = list(jobs)
             while queue or pending:
@@ -585,9 +630,43 @@ def expand_jobs(
 def run_sweep(
     jobs: Sequence[Job], out_dir: str | os.PathLike, executor: Executor, on_event: EventFn | None = None
 ) -> list[JobResult]:
-    """Run every job not finished yet; finished ones come back as ``skipped`` without being sent anywhere."""
+    """Run every job not finished yet; finished ones come back as ``skipped`` without being sent anywhere.
+
+    Holds the output folder's sweep lock throughout (:class:`SweepError` if another sweep holds it).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with sweep_lock(out):
+        return _run_sweep(jobs, out, executor, on_event)
+
+
+LOCK_FILE = ".sweep.lock"
+
+
+@contextlib.contextmanager
+def sweep_lock(out: Path):
+    """Hold ``<out>/.sweep.lock`` (an ``fcntl`` lock, freed by the kernel if this process dies)."""
+    import fcntl
+
+    path = Path(out) / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise SweepError(
+                f"another sweep (pid {holder}) is writing into {out}; wait for it to finish or choose another "
+                "output folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+def _run_sweep(jobs: Sequence[Job], out: Path, executor: Executor, on_event: EventFn | None) -> list[JobResult]:
     on_event = on_event or (lambda kind, job, res: None)
     results: list[JobResult] = []
     todo: list[tuple[str, Job]] = []
@@ -603,7 +682,7 @@ def run_sweep(
         if job_id in seen:
             continue
         seen.add(job_id)
-        name = finished(out, job_id)
+        name = finished(out, job_id, job)
         if name is not None:
             res = JobResult(job, job_id, "skipped", record=name)
             on_event("end", job, res)

@@ -63,7 +63,7 @@ def test_record_name_is_deterministic_and_sensitive():
 
 def test_build_record_content():
     rec = make_record()
-    assert rec["schema_version"] == 1
+    assert rec["schema_version"] == 2
     assert rec["name"] == results.record_name(TASK.hash, "p" * 64, rec["seeds"])
     assert rec["task"] == {
         "id": "ToyRecord-v0",
@@ -151,8 +151,8 @@ def test_read_record_errors_name_the_file(tmp_path):
         results.read_record(bad)
     rec = make_record()
     newer = tmp_path / "newer.json"
-    newer.write_text(json.dumps(dict(rec, schema_version=2)))
-    with pytest.raises(results.RecordError, match=r"newer\.json: schema version 2 is newer.*upgrade"):
+    newer.write_text(json.dumps(dict(rec, schema_version=3)))
+    with pytest.raises(results.RecordError, match=r"newer\.json: schema version 3 is newer.*upgrade"):
         results.read_record(newer)
     older = tmp_path / "older.json"
     older.write_text(json.dumps(dict(rec, schema_version=0)))
@@ -168,9 +168,12 @@ def test_older_schema_is_migrated_when_a_migration_exists(tmp_path, monkeypatch)
     rec = make_record()
     old = {k: v for k, v in rec.items() if k != "wall_time_s"}
     old["schema_version"] = 0
-    (tmp_path / "old.json").write_text(json.dumps(old))
+    path = tmp_path / f"{rec['name']}.json"
+    path.write_text(json.dumps(old))
     monkeypatch.setitem(results.MIGRATIONS, 0, lambda r: dict(r, schema_version=1, wall_time_s=None))
-    assert results.read_record(tmp_path / "old.json")["wall_time_s"] is None
+    migrated = results.read_record(path)
+    assert migrated["wall_time_s"] is None and migrated["schema_version"] == results.SCHEMA_VERSION
+    assert migrated["_unsigned"]  # from schema 1 on: no digest to check
 
 
 def test_load_index_one_row_per_record_and_corrupt_files_skipped(tmp_path):
@@ -213,8 +216,7 @@ def _writer(directory, big_record):
 
 def test_kill_during_writes_never_leaves_a_partial_record(tmp_path):
     # Big records (about 1 MB) so that a kill often lands inside a write.
-    rec = make_record(n=4)
-    rec["episodes"] = rec["episodes"] * 2500
+    rec = make_record(n=10_000)
     ctx = multiprocessing.get_context("fork")
     rng = np.random.default_rng(0)
     for trial in range(12):
