@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -114,24 +115,19 @@ def read_head(path: str | os.PathLike, n: int, *, folder: str | os.PathLike | No
         os.close(fd)
 
 
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.S)
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
+
+
 def json_depth_exceeds(text: str, max_depth: int) -> bool:
-    """True if the JSON text nests arrays/objects deeper than ``max_depth`` (strings are skipped)."""
-    depth, in_string, escaped = 0, False, False
-    for ch in text:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif ch == "\\":
-                escaped = True
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-        elif ch in "[{":
+    """True if the JSON text nests arrays/objects deeper than ``max_depth`` (brackets inside strings skipped)."""
+    depth = 0
+    for bracket in _JSON_BRACKET.findall(_JSON_STRING.sub("", text)):
+        if bracket in "[{":
             depth += 1
             if depth > max_depth:
                 return True
-        elif ch in "]}":
+        else:
             depth -= 1
     return False
 

@@ -350,6 +350,7 @@ def write_record(directory: str | os.PathLike, record: Mapping[str, Any], *, exi
         raise RecordError(f"record {name}: schema_version must be {SCHEMA_VERSION}")
     # The writer stamps the digest of what it writes (a record built, then amended, is signed as written).
     record = {k: v for k, v in record.items() if not k.startswith("_")}
+    _dumps(record, name)  # finite and JSON-able before it is hashed
     record["digest"] = integrity.record_digest(record)
     text = _dumps(record, name)
     directory.mkdir(parents=True, exist_ok=True)
