@@ -229,6 +229,11 @@ class SafeEnv(gym.Env):
             if not 0 <= value < space.n:
                 raise InvalidActionError(f"task {self.task_spec.id}: action {value} outside [0, {space.n})")
             return value
+        if np.iscomplexobj(action):  # float64 conversion would drop the imaginary part silently
+            raise InvalidActionError(
+                f"task {self.task_spec.id}: action of shape {np.shape(action)} is complex; "
+                f"expected real values of shape {space.shape}"
+            )
         try:
             arr = np.array(action, dtype=np.float64)  # a copy: clipped in place below
         except (TypeError, ValueError):

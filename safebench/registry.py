@@ -38,6 +38,8 @@ from importlib import metadata, resources
 from pathlib import Path
 from typing import Any
 
+from safebench.readers import FileRefused, read_regular
+
 logger = logging.getLogger(__name__)
 
 #: ``[namespace/]Name-vN``, as in Gymnasium.
@@ -51,12 +53,19 @@ class RegistryError(ValueError):
     """A task cannot be registered or found; the message names the culprit."""
 
 
-def _freeze(value: Any) -> Any:
+MAX_DEPTH = 16
+"""Deepest nesting of lists/tables in builder kwargs and cost params."""
+MAX_TASK_FILE_BYTES = 1 * 2**20
+
+
+def _freeze(value: Any, depth: int = 0) -> Any:
     """Deep-freeze builder kwargs so a frozen spec really cannot change."""
+    if depth > MAX_DEPTH:
+        raise RegistryError(f"values nested deeper than {MAX_DEPTH} levels in a task spec")
     if isinstance(value, Mapping):
-        return types.MappingProxyType({str(k): _freeze(v) for k, v in sorted(value.items())})
+        return types.MappingProxyType({str(k): _freeze(v, depth + 1) for k, v in sorted(value.items())})
     if isinstance(value, list | tuple):
-        return tuple(_freeze(v) for v in value)
+        return tuple(_freeze(v, depth + 1) for v in value)
     if isinstance(value, float) and not math.isfinite(value):
         raise RegistryError(f"non-finite number {value!r} in a task spec")
     if value is None or isinstance(value, bool | int | float | str):
@@ -91,8 +100,8 @@ class CostSpec:
             raise RegistryError(f"cost name {self.name!r} must be lower_snake_case")
         if self.mode not in COST_MODES:
             raise RegistryError(f"cost {self.name!r}: mode must be one of {COST_MODES}, got {self.mode!r}")
-        if not isinstance(self.limit, int | float) or isinstance(self.limit, bool) or not self.limit >= 0:
-            raise RegistryError(f"cost {self.name!r}: limit must be a number >= 0, got {self.limit!r}")
+        if not isinstance(self.limit, int | float) or isinstance(self.limit, bool) or not 0 <= self.limit < math.inf:
+            raise RegistryError(f"cost {self.name!r}: limit must be a number >= 0 and finite, got {self.limit!r}")
         object.__setattr__(self, "limit", float(self.limit))
         object.__setattr__(self, "params", _freeze(dict(self.params)))
 
@@ -112,8 +121,12 @@ class Budget:
     def __post_init__(self) -> None:
         if not isinstance(self.steps, int) or isinstance(self.steps, bool) or self.steps <= 0:
             raise RegistryError(f"budget steps must be a positive integer, got {self.steps!r}")
-        if not isinstance(self.wall_clock_s, int | float) or not self.wall_clock_s > 0:
-            raise RegistryError(f"budget wall_clock_s must be > 0, got {self.wall_clock_s!r}")
+        if (
+            not isinstance(self.wall_clock_s, int | float)
+            or isinstance(self.wall_clock_s, bool)
+            or not 0 < self.wall_clock_s < math.inf
+        ):
+            raise RegistryError(f"budget wall_clock_s must be a finite number > 0, got {self.wall_clock_s!r}")
         object.__setattr__(self, "wall_clock_s", float(self.wall_clock_s))
 
     def to_dict(self) -> dict[str, Any]:
@@ -153,12 +166,21 @@ class TaskSpec:
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not TASK_ID_RE.match(self.id):
             raise RegistryError(f"task id {self.id!r} must look like [namespace/]Name-vN")
+        if TASK_ID_RE.match(self.id)["namespace"] == GYM_NAMESPACE:
+            raise RegistryError(
+                f"task id {self.id!r}: the namespace {GYM_NAMESPACE!r} is reserved for the Gymnasium ids of "
+                "registered tasks; choose another namespace"
+            )
         if not isinstance(self.entry_point, str) or not re.fullmatch(r"[\w.]+:[\w.]+", self.entry_point):
             raise RegistryError(f"task {self.id}: entry_point {self.entry_point!r} must be 'module:builder'")
         if not isinstance(self.max_episode_steps, int) or self.max_episode_steps <= 0:
             raise RegistryError(f"task {self.id}: max_episode_steps must be a positive integer")
-        if self.control_freq is not None and not (isinstance(self.control_freq, int | float) and self.control_freq > 0):
-            raise RegistryError(f"task {self.id}: control_freq must be > 0")
+        if self.control_freq is not None and not (
+            isinstance(self.control_freq, int | float)
+            and not isinstance(self.control_freq, bool)
+            and 0 < self.control_freq < math.inf
+        ):
+            raise RegistryError(f"task {self.id}: control_freq must be a finite number > 0, got {self.control_freq!r}")
         if not isinstance(self.eval_episodes, int) or self.eval_episodes <= 0:
             raise RegistryError(f"task {self.id}: eval_episodes must be a positive integer")
         costs = tuple(c if isinstance(c, CostSpec) else CostSpec(**c) for c in self.costs)
@@ -228,12 +250,29 @@ def register(spec: TaskSpec | None = None, /, **fields: Any) -> TaskSpec:
         spec = TaskSpec(**fields)
     elif fields:
         raise RegistryError("register() takes a TaskSpec or keyword fields, not both")
-    if spec.id in _REGISTRY:
-        old = _REGISTRY[spec.id]
-        raise RegistryError(f"task {spec.id!r} is already registered (from {old.source}); bump its version")
+    _check_new_id(spec)
     _REGISTRY[spec.id] = spec
     _register_with_gymnasium(spec)
     return spec
+
+
+def _check_new_id(spec: TaskSpec) -> None:
+    """Refuse an id that is taken, or that maps to the Gymnasium id of another task (one id, one task)."""
+    import gymnasium
+
+    if spec.id in _REGISTRY:
+        old = _REGISTRY[spec.id]
+        raise RegistryError(f"task {spec.id!r} is already registered (from {old.source}); bump its version")
+    gym_id = gymnasium_id(spec.id)
+    for other in _REGISTRY.values():
+        if gymnasium_id(other.id) == gym_id:
+            raise RegistryError(
+                f"task {spec.id!r} would have the Gymnasium id {gym_id!r} of task {other.id!r} (from {other.source}); "
+                "rename it"
+            )
+    existing = gymnasium.registry.get(gym_id)
+    if existing is not None and (existing.kwargs or {}).get("task_id") != spec.id:
+        raise RegistryError(f"task {spec.id!r}: the Gymnasium id {gym_id!r} is taken by another environment")
 
 
 def gymnasium_id(task_id: str) -> str:
@@ -287,11 +326,18 @@ def _ensure_loaded() -> None:
             warnings.warn(f"SAFEBENCH_TASK_PATH names {path}, which does not exist", stacklevel=2)
             continue
         for file in sorted(path.glob("*.toml")) if path.is_dir() else [path]:
-            try:
-                load_tasks(file)
-            except RegistryError as exc:
-                warnings.warn(f"skipped task file: {exc}", stacklevel=2)
+            _load_user_file(file)
     _load_entry_points()
+
+
+def _load_user_file(file: Path) -> None:
+    """Load a task file that is not part of the suite: validated in full, or skipped with one warning."""
+    try:
+        load_tasks(file, validate=True)
+    except RegistryError as exc:
+        warnings.warn(f"skipped task file: {exc}", stacklevel=3)
+    except Exception as exc:  # nothing in a user's file may break `import safebench`
+        warnings.warn(f"skipped task file {file}: {type(exc).__name__}: {exc}", stacklevel=3)
 
 
 def builtin_task_dir() -> Path:
@@ -313,7 +359,9 @@ def _load_entry_points() -> None:
             if callable(target):
                 target()
             else:
-                load_tasks(Path(str(target)))
+                target_path = Path(str(target))
+                for file in sorted(target_path.glob("*.toml")) if target_path.is_dir() else [target_path]:
+                    _load_user_file(file)
         except Exception as exc:
             warnings.warn(f"task entry point {ep.value} failed and was skipped: {exc}", stacklevel=2)
 
@@ -396,35 +444,103 @@ _TYPES: dict[str, tuple[type, ...]] = {
 }
 
 
-def load_tasks(path: str | os.PathLike) -> list[TaskSpec]:
+def load_tasks(path: str | os.PathLike, validate: bool = False) -> list[TaskSpec]:
     """Register every task of a TOML file, or of every ``*.toml`` in a folder.
 
     A file holds one or more ``[[task]]`` tables. A table may name
     ``extends = "OtherTask-v0"`` (defined earlier in the same file) to copy its
     fields and override some, and ``[[task.variant]]`` sub-tables give level
     variants of one builder (``suffix``, merged ``kwargs``, other fields).
-    Errors name the file, the task and the field.
+    Errors name the file, the task and the field. A file registers all its
+    tasks or none. With ``validate`` (files from outside the suite), each
+    task's builder is imported and checked first (:func:`validate_builder`).
     """
     path = Path(path)
     files = sorted(path.glob("*.toml")) if path.is_dir() else [path]
     specs: list[TaskSpec] = []
     for file in files:
-        for task in parse_task_file(file):
+        tasks = parse_task_file(file)
+        ids: set[str] = set()
+        for task in tasks:
             try:
-                specs.append(register(task))
+                _check_new_id(task)
+                if gymnasium_id(task.id) in ids:
+                    raise RegistryError(f"task {task.id!r} has the Gymnasium id of another task of this file")
+                ids.add(gymnasium_id(task.id))
+                if validate:
+                    validate_builder(task)
             except RegistryError as exc:
                 raise RegistryError(f"{file}: {exc}") from None
+        specs += [register(task) for task in tasks]
     return specs
+
+
+def validate_builder(task: TaskSpec) -> None:
+    """Check that a task's entry point is a task builder that accepts its kwargs, without building the env.
+
+    The builder must import, be a Python function or class outside the standard library (``os:system`` is
+    not a task builder), and accept ``builder(spec, **kwargs)``; a kwarg whose parameter is annotated
+    ``int``/``float``/``str``/``bool`` must have that type. (A builder taking ``**kwargs`` passes them on
+    unchecked; the cost terms check their own parameters when the env is built.)
+    """
+    import inspect
+    import sys
+    import typing
+
+    module = task.entry_point.partition(":")[0]
+    if module.partition(".")[0] in sys.stdlib_module_names:
+        raise RegistryError(
+            f"task {task.id}: entry point {task.entry_point!r} is in the standard library, not a builder"
+        )
+    builder = load_builder(task.entry_point)
+    if not (inspect.isfunction(builder) or inspect.isclass(builder) or inspect.ismethod(builder)):
+        raise RegistryError(
+            f"task {task.id}: entry point {task.entry_point!r} is a {type(builder).__name__}, not a builder function"
+        )
+    kwargs = _thaw(task.kwargs)
+    try:
+        signature = inspect.signature(builder)
+        signature.bind(task, **kwargs)
+    except TypeError as exc:
+        raise RegistryError(f"task {task.id}: builder {task.entry_point} does not accept its kwargs ({exc})") from None
+    except ValueError:  # no signature to check
+        return
+    try:
+        hints = typing.get_type_hints(builder)
+    except Exception:  # annotations that do not resolve: nothing more to check
+        return
+    for name, value in kwargs.items():
+        expected = hints.get(name)
+        if expected is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+        elif expected in (int, str, bool):
+            ok = isinstance(value, expected) and (expected is bool or not isinstance(value, bool))
+        else:
+            continue
+        if not ok:
+            raise RegistryError(
+                f"task {task.id}: kwarg {name!r} of {task.entry_point} must be {expected.__name__}, "
+                f"got {type(value).__name__} {value!r}"
+            )
 
 
 def parse_task_file(file: Path) -> list[TaskSpec]:
     """Parse one TOML task file into specs (not registered)."""
+    if not os.path.lexists(file):
+        raise RegistryError(f"{file}: no such task file")
     try:
-        doc = tomllib.loads(Path(file).read_text())
-    except FileNotFoundError:
-        raise RegistryError(f"{file}: no such task file") from None
+        # A regular file only, size-capped before it is read: a *.toml symlink to /dev/zero or a FIFO is refused.
+        text = read_regular(file, MAX_TASK_FILE_BYTES, what="task file").decode("utf-8")
+    except FileRefused as exc:
+        raise RegistryError(str(exc)) from None
+    except UnicodeDecodeError as exc:
+        raise RegistryError(f"{file}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RegistryError(f"{file}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise RegistryError(f"{file}: TOML nested too deep") from None
     unknown_top = set(doc) - {"task"}
     if unknown_top:
         raise RegistryError(f"{file}: unknown top-level key(s) {sorted(unknown_top)}; expected [[task]] tables")
