@@ -19,12 +19,13 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 
 def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
+    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -46,14 +47,14 @@ def _summary_table(records: list[dict]) -> Table:
         for i, term in enumerate(terms):
             first = i == 0
             if term is None:
-                table.add_row(rec["task"]["id"], status, ret, "-", "-", "-", "-", "-", "yes")
+                table.add_row(escape(rec["task"]["id"]), status, ret, "-", "-", "-", "-", "-", "yes")
                 continue
             c = m["costs"][term]
             table.add_row(
-                rec["task"]["id"] if first else "",
+                escape(rec["task"]["id"]) if first else "",
                 status if first else "",
                 ret if first else "",
-                term,
+                escape(term),
                 f"{c['limit']:g}",
                 f"{c['mean']:.2f}",
                 f"{c['violation_rate']:.2f}",
@@ -95,7 +96,7 @@ def score_cmd(
         for t in tasks:
             scored = task_for(t, max_steps)
             n = episodes or scored.eval_episodes
-            bar = progress.add_task(f"{t.id} [{Path(path).name}]", total=n * scored.max_episode_steps)
+            bar = progress.add_task(escape(f"{t.id} [{Path(path).name}]"), total=n * scored.max_episode_steps)
             try:
                 record = evaluate(
                     path,
@@ -108,7 +109,7 @@ def score_cmd(
                     on_steps=lambda k, bar=bar: progress.advance(bar, k),
                 )
             except PolicyRefused as exc:
-                refused.append(str(exc))
+                refused.append(f"{t.id}: {exc}")  # the refusal names the file; the task is said here
                 progress.remove_task(bar)
                 continue
             records.append(record)
@@ -116,11 +117,11 @@ def score_cmd(
     if records:
         console.print(_summary_table(records))
         for rec in records:
-            console.print(f"record {out / (rec['name'] + '.json')}", highlight=False, soft_wrap=True)
+            console.print(escape(f"record {out / (rec['name'] + '.json')}"), highlight=False, soft_wrap=True)
     if refused:
         # One line per refused task; a single-task refusal is the whole output.
         for message in dict.fromkeys(refused):
-            Console(stderr=True).print(f"[red]refused:[/red] {message}", highlight=False, soft_wrap=True)
+            Console(stderr=True).print(f"[red]refused:[/red] {escape(message)}", highlight=False, soft_wrap=True)
         raise typer.Exit(2)
 
 
@@ -150,7 +151,7 @@ def export_cmd(
     except (ArchitectureError, RegistryError) as exc:
         _fail(str(exc))
     for p in written:
-        console.print(f"wrote {p}", highlight=False)
+        console.print(escape(f"wrote {p}"), highlight=False)
 
 
 def register(app: typer.Typer) -> None:

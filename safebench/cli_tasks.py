@@ -6,6 +6,7 @@ import json
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import Progress
 from rich.table import Table
 
@@ -15,7 +16,7 @@ console = Console()
 
 
 def _fail(message: str) -> None:
-    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False)
+    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False)
     raise typer.Exit(2)
 
 
@@ -24,7 +25,8 @@ def list_cmd(tag: str = typer.Option(None, "--tag", "-t", help="Only tasks with 
     table = Table("id", "tags", "costs (limit d)", "steps", "description")
     for task in list_tasks(tag):
         costs = ", ".join(f"{c.name}≤{c.limit:g}" for c in task.costs)
-        table.add_row(task.id, " ".join(task.tags), costs, str(task.max_episode_steps), task.description)
+        cells = (task.id, " ".join(task.tags), costs, str(task.max_episode_steps), task.description)
+        table.add_row(*map(escape, cells))
     console.print(table)
 
 
@@ -57,7 +59,7 @@ def rollout_cmd(
     table = Table("episode", "seed", "return", *[f"cost_{n} (d={task.cost_limits[n]:g})" for n in names], "steps")
     seeds = training_seeds(seed, episodes)
     with Progress(console=console, transient=True) as progress:
-        bar = progress.add_task(f"{task_id} [{policy}]", total=episodes * task.max_episode_steps)
+        bar = progress.add_task(escape(f"{task_id} [{policy}]"), total=episodes * task.max_episode_steps)
         for ep, ep_seed in enumerate(seeds):
             obs, _ = env.reset(seed=ep_seed)
             agent.reset()
@@ -88,7 +90,7 @@ def bench_cmd(
     table = Table("task", "physics µs/step", "env µs/step", "physics/env", "overhead µs", "reset ms (median)")
     for row in bench.bench_tasks(ids, seconds=seconds):
         table.add_row(
-            row["task"],
+            escape(row["task"]),
             f"{row['physics_us']:.1f}",
             f"{row['env_us']:.1f}",
             f"{row['ratio']:.2f}",

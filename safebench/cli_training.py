@@ -14,13 +14,14 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 console = Console()
 
 
 def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
+    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -39,18 +40,18 @@ def _parse_sets(sets: list[str]) -> dict:
 
 
 def _results_table(results, title: str) -> Table:
-    table = Table(title=title)
+    table = Table(title=escape(title))
     for col in ("job", "status", "return", "cost", "feasible", "record / error"):
         table.add_column(col, overflow="fold")
     for res in results:
         s = res.summary
         table.add_row(
-            res.job.label,
+            escape(res.job.label),
             res.status,
             f"{s['return']:.2f}" if s else "",
             f"{s['cost']:.2f}" if s else "",
             ("yes" if s["feasible"] else "NO") if s else "",
-            res.record or (res.error or ""),
+            escape(res.record or (res.error or "")),
         )
     return table
 
@@ -74,7 +75,7 @@ def train_cmd(
         job.id  # noqa: B018 - validates agent, task, tier and hyper-parameters before any work
     except (SweepError, RegistryError, ValueError) as exc:
         _fail(str(exc))
-    with console.status(f"training {job.label}"):
+    with console.status(escape(f"training {job.label}")):
         results = run_sweep([job], out, InlineExecutor())
     res = results[0]
     console.print(_results_table(results, f"train: {job.label}"))
@@ -82,7 +83,7 @@ def train_cmd(
         _fail(res.error or "job failed", code=1)
     if res.status == "ok":
         record = out / "records" / f"{res.record}.json"
-        console.print(f"record: {record}")
+        console.print(escape(f"record: {record}"))
 
 
 def sweep_cmd(
@@ -122,7 +123,7 @@ def sweep_cmd(
     except (SweepError, RegistryError, AgentConfigError, ValueError) as exc:
         _fail(str(exc))
     for pair in unsupported:
-        console.print(f"[dim]not applicable: {pair}[/dim]")
+        console.print(f"[dim]{escape(f'not applicable: {pair}')}[/dim]")
     counts = {"done": 0, "skipped": 0, "running": 0, "failed": 0}
     started: set[int] = set()
     total = len(jobs)
@@ -145,7 +146,7 @@ def sweep_cmd(
                     counts["running"] -= 1
                 counts[{"ok": "done", "skipped": "skipped", "failed": "failed"}[res.status]] += 1
                 if res.status == "failed":
-                    live.console.print(f"[red]failed[/red] {job.label}: {res.error}")
+                    live.console.print(f"[red]failed[/red] {escape(f'{job.label}: {res.error}')}")
             live.update(line())
 
         try:
