@@ -209,6 +209,7 @@ def test_trusted_code_reaches_nothing_of_the_host(hostile, spaces):
         policy.close()
     # Every escape of the hostile pass, each refused by the kernel: none may say "ok".
     assert found.pop("write_100mb") == "OSError"  # RLIMIT_FSIZE (EFBIG): the private /tmp is writable up to it
+    assert found.pop("fill_dev_shm") == found.pop("fill_tmp") == "OSError"  # ENOSPC: size-capped tmpfs
     escaped = {name: how for name, how in found.items() if how == "ok"}
     assert escaped == {}, escaped
     assert found["unix_connect"] == found["ctypes_unix_connect"] == "PermissionError"  # seccomp, not file modes

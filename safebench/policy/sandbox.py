@@ -17,8 +17,9 @@ hooks a policy could step around with ctypes or a fresh interpreter:
 * a read-only view of the system, with ``/root``, ``/home``, ``/run``,
   ``/var/tmp`` and ``/tmp`` replaced by empty tmpfs (the Python installation
   and the submission's folder are bound back read-only where they live under
-  one of them); a private, size-capped ``/tmp`` is the only writable place; a
-  fresh ``/proc`` of its own namespace and a minimal ``/dev``; an empty
+  one of them, and the tmpfs are then made read-only); a private, size-capped
+  ``/tmp`` (and ``/dev/shm``) is the only writable place; a fresh ``/proc``
+  of its own namespace and a minimal, read-only ``/dev``; an empty
   environment but for ``PATH``, ``PYTHONPATH``, ``HOME=/tmp`` and one
   BLAS/OpenMP thread;
 * a seccomp filter (:mod:`safebench.policy._seccomp`): no Unix-domain
@@ -146,7 +147,24 @@ def bwrap_argv(bwrap: str, seccomp_fd: int, binds: list[str], tmp_bytes: int) ->
             argv += ["--tmpfs", hidden] if hidden != "/tmp" else ["--size", str(tmp_bytes), "--tmpfs", hidden]
     for path in sorted(set(binds)):
         argv += ["--ro-bind", path, path]
-    argv += ["--proc", "/proc", "--dev", "/dev", "--chdir", "/tmp", "--seccomp", str(seccomp_fd)]
+    # The hidden folders' tmpfs and the minimal /dev are made read-only once set up: the only writable places
+    # are /tmp and /dev/shm, each size-capped (tmpfs pages are host memory that RLIMIT_AS does not count).
+    for hidden in HIDDEN_DIRS:
+        if hidden != "/tmp" and os.path.isdir(hidden) and not os.path.islink(hidden):
+            argv += ["--remount-ro", hidden]
+    argv += [
+        "--proc",
+        "/proc",
+        "--dev",
+        "/dev",
+        "--size",
+        str(tmp_bytes),
+        "--tmpfs",
+        "/dev/shm",
+        "--remount-ro",
+        "/dev",
+    ]
+    argv += ["--chdir", "/tmp", "--seccomp", str(seccomp_fd)]
     return argv
 
 
