@@ -475,7 +475,7 @@ def quarantine(path: str | os.PathLike, reason: str) -> Path:
     path = Path(path)
     aside = path.with_name(f".{path.name}.corrupt-{secrets.token_hex(4)}")
     os.replace(path, aside)
-    message = f"record {path} was unreadable ({reason}); moved it to {aside.name} and the job runs again"
+    message = f"record {path} was unreadable ({reason}); moved it to {aside.name}, to be written again"
     logger.info("%s", message)
     warnings.warn(message, RecordWarning, stacklevel=3)
     return aside

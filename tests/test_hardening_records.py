@@ -189,3 +189,19 @@ def test_pool_worker_and_resource_tracker_end_with_the_driver(tmp_path):
                 break
             time.sleep(0.05)
         assert not _alive(pid), pid
+
+
+def test_report_lists_a_tampered_record_and_leaves_it_out_of_the_tables(tmp_path):
+    from safebench.report import generate_report
+
+    records = tmp_path / "records"
+    kept = evaluate("zero", TASK, episodes=3, max_episode_steps=5, out_dir=records)
+    edited = evaluate("scripted", TASK, episodes=3, max_episode_steps=5, out_dir=records)
+    _edit(results.record_path(records, edited["name"]), lambda r: r["task"]["cost_limits"].update(speed=1e6), True)
+    with pytest.warns(results.RecordWarning, match="tampered"):
+        report = generate_report(records, tmp_path / "site", reps=50, figures=False)
+    assert len(report.problems) == 1 and "tampered" in report.problems[0]
+    page = (tmp_path / "site" / "index.html").read_text()
+    assert "tampered" in page and edited["name"] in page
+    rows = [row for section in report.sections for table in section.tasks for row in table.rows]
+    assert {row.agent for row in rows} == {kept["policy"]["name"]}
