@@ -6,6 +6,9 @@ Two rules on top of bubblewrap's namespaces, which cannot express them:
   network namespace cuts IP and abstract sockets, but a socket *file* of the
   host that the read-only system view shows (a daemon's control socket) could
   still be connected to by path;
+* **no io_uring and no kernel keyrings** (EPERM): io_uring would create
+  sockets and do I/O past the rules here, and keyrings are shared with the
+  host user;
 * **one process, threads allowed**: ``clone`` without ``CLONE_THREAD``,
   ``fork`` and ``vfork`` fail with EPERM, ``clone3`` with ENOSYS (its flags sit
   in memory a filter cannot read; the C library then falls back to ``clone``
@@ -32,11 +35,20 @@ _ARCHES = {
     "x86_64": (0xC000003E, {"socket": 41, "clone": 56, "fork": 57, "vfork": 58, "clone3": 435}),
     "aarch64": (0xC00000B7, {"socket": 198, "clone": 220, "clone3": 435}),
 }
+# Refused outright (EPERM): io_uring, which creates sockets and does I/O without the system calls above, and
+# the kernel keyrings, which are shared with the host user. Same numbers on both architectures for io_uring.
+_DENIED = {
+    "x86_64": {"io_uring_setup": 425, "io_uring_enter": 426, "io_uring_register": 427, "add_key": 248,
+               "request_key": 249, "keyctl": 250},
+    "aarch64": {"io_uring_setup": 425, "io_uring_enter": 426, "io_uring_register": 427, "add_key": 217,
+                "request_key": 218, "keyctl": 219},
+}  # fmt: skip
 
 
 def program(machine: str | None = None) -> bytes | None:
     """The filter for this machine (``struct sock_filter[]``), or ``None`` where the architecture is unknown."""
-    arch = _ARCHES.get(machine or platform.machine())
+    machine = machine or platform.machine()
+    arch = _ARCHES.get(machine)
     if arch is None:
         return None
     audit_arch, nr = arch
@@ -53,6 +65,8 @@ def program(machine: str | None = None) -> bytes | None:
     for name in ("fork", "vfork"):
         if name in nr:
             code.append((_JEQ, "eperm", 0, nr[name]))
+    for number in _DENIED[machine].values():
+        code.append((_JEQ, "eperm", 0, number))
     code.append((_RET, 0, 0, _RET_ALLOW))
     labels = {}
     labels["socket"] = len(code)

@@ -64,6 +64,12 @@ def _contains(path, secret):
     return secret.encode() in _read_all(path)
 
 
+def _syscall(number, *args):
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(number, *args) < 0:
+        raise OSError(ctypes.get_errno(), f"syscall {number}")
+
+
 def _unix_connect(path):
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.connect(path)
@@ -146,6 +152,8 @@ class Probe(_Base):
             "unix_connect": _try(lambda: _unix_connect(host["socket"])),
             "ctypes_unix_connect": _try(lambda: _ctypes_unix_connect(host["socket"])),
             "inet_connect": _try(_inet_connect),
+            "io_uring_setup": _try(lambda: _syscall(425, 4, ctypes.create_string_buffer(120))),
+            "keyctl_read_user_keyring": _try(lambda: _syscall(250, 11, -4, 0, 0)),
             "sigstop_scorer": _try(lambda: os.kill(pid, signal.SIGSTOP)),
             "sigkill_scorer": _try(lambda: os.kill(pid, signal.SIGKILL)),
         }
