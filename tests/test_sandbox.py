@@ -164,9 +164,11 @@ def hostile(tmp_path, monkeypatch):
     tmp_file = tmp_path / "other" / "secret.txt"
     tmp_file.parent.mkdir()
     tmp_file.write_text(secret)
-    home = Path.home()
-    home_file = home / f".safebench-test-{secret}"
-    home_file.write_text(secret)
+    home_file = Path.home() / f".safebench-test-{secret}"
+    try:  # a real file in the scorer's home, where keys and tokens live
+        home_file.write_text(secret)
+    except OSError:
+        pytest.skip(f"cannot write a probe file into {Path.home()}")
     # A host Unix socket the sandbox can see (the submission folder is visible, read-only).
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     server.bind(str(folder / "host.sock"))
