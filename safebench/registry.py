@@ -508,11 +508,15 @@ def _spec_from_table(table: dict[str, Any], where: str, file: Path) -> TaskSpec:
         fields["budgets"] = {**DEFAULT_BUDGETS, **budgets}
     fields["tags"] = tuple(fields.get("tags", ()))
     try:
-        return TaskSpec(**fields, source=str(file))
+        task = TaskSpec(**fields, source=str(file))
     except RegistryError as exc:
         raise RegistryError(f"{where}: {exc}") from None
     except TypeError as exc:
         raise RegistryError(f"{where}: {exc}") from None
+    from safebench.costs.registry import check_task_costs  # lazy: the cost modules import this module
+
+    check_task_costs(task, where)
+    return task
 
 
 def iter_specs(ids: Iterable[str]) -> list[TaskSpec]:

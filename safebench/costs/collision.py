@@ -364,6 +364,30 @@ class FclClearanceCost:
         self._sp_col_pose = [(xmat[g], xpos[g]) for g in self._sp_col_geoms]
         self._sp_views_of = data
 
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> FclClearanceCost:
+        """Robot vs obstacle geoms of the scene; ``margin`` else the scene's level margin.
+
+        ``horizon``: the param, else the scene's ``horizon_over_margin`` x the margin, else unbounded.
+        """
+        margin = params.margin if params.margin is not None else ctx.default(spec.name, "margin")
+        if margin is None:
+            raise ValueError(f"task {ctx.task_id}: cost {spec.name!r} needs params.margin (m)")
+        horizon = params.horizon
+        if horizon is None and ctx.default(spec.name, "horizon_over_margin") is not None:
+            horizon = float(ctx.default(spec.name, "horizon_over_margin")) * float(margin)
+        robot = ctx.need(spec.name, "robot_geoms")
+        obstacles = ctx.need(spec.name, "obstacle_geoms")
+        return cls(
+            spec,
+            ctx.model,
+            list(robot),
+            list(obstacles),
+            float(margin),
+            mesh_mode=params.mesh_mode,
+            horizon=None if horizon is None else float(horizon),
+        )
+
     @property
     def robot_geoms(self) -> list[int]:
         return list(self._robot_geoms)

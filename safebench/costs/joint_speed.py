@@ -32,6 +32,17 @@ class JointSpeedCost:
         self.shaped = spec.mode == "shaped"
         self._ratio = 0.0
 
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> JointSpeedCost:
+        """The band: ``max_speed`` (rad/s, one or one per joint), else the scene's."""
+        from safebench.costs.torque import per_joint
+
+        dofs = list(ctx.need(spec.name, "dofs"))
+        band = params.max_speed if params.max_speed is not None else ctx.default(spec.name, "max_speed")
+        if band is None:
+            raise ValueError(f"task {ctx.task_id}: cost {spec.name!r} needs params.max_speed (rad/s)")
+        return cls(spec, dofs, per_joint(f"task {ctx.task_id}: cost {spec.name!r} max_speed", band, len(dofs)))
+
     def bind(self, env) -> None:
         self._data = env.data
 

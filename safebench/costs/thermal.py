@@ -184,6 +184,8 @@ class MotorThermalCost:
         if not self.T_warn < self.T_max:
             raise ValueError(f"thermal cost: T_warn ({self.T_warn}) must be below T_max ({self.T_max})")
         self.shaped = spec.mode == "shaped"
+        self.normalised_model = False
+        """True for the normalised model: temperatures read as theta = (T - T_amb) / (T_max - T_amb)."""
         self.time_constant = self.R_th * self.C
         # Joule heating power per unit squared torque, times R_th: T_ss = T_amb + heat_gain * tau^2.
         self.heat_gain = self.R_th * self.R / (self.k_t * self.gear) ** 2
@@ -193,6 +195,61 @@ class MotorThermalCost:
         self._rise_limit = self.T_max - self.T_amb
         self._inv_range = 1.0 / self._rise_limit
         self._T_max_now = self.T_amb
+
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> MotorThermalCost:
+        """One motor per watched dof; the gearbox from ``gear`` or sized by ``continuous_fraction``.
+
+        ``continuous_fraction`` is of the rated torques where the scene has them
+        (a robot's data sheet), else of the actuators' peak torques.
+        """
+        dofs = list(ctx.need(spec.name, "dofs"))
+        reference = ctx.rated_torques if ctx.rated_torques is not None else ctx.need(spec.name, "peak_torques")
+        if params.model == "normalised":
+            # theta = (T - T_amb) / (T_max - T_amb) is the motor model with unit constants: k_t = R = R_th = 1,
+            # C = the time constant, T_amb = 0, T_max = 1 and the "gear" the continuous torque tau_c, so that
+            # theta settles at (tau / tau_c)^2 with time constant R_th C.
+            tau_c = float(params.continuous_fraction) * np.asarray(reference, dtype=np.float64)
+            warn = 0.75 if params.theta_warn is None else float(params.theta_warn)
+            term = cls(
+                spec,
+                dofs,
+                1.0,
+                tau_c,
+                1.0,
+                1.0,
+                float(params.time_constant),
+                0.0,
+                1.0,
+                params.theta0_range,
+                T_warn=warn,
+            )
+            term.normalised_model = True
+            return term
+        if params.gear is not None:
+            gear = params.gear
+        else:
+            gear = gear_for_continuous_torque(
+                float(params.continuous_fraction) * np.asarray(reference, dtype=np.float64),
+                params.k_t,
+                params.R,
+                params.R_th,
+                params.T_amb,
+                params.T_max,
+            )
+        return cls(
+            spec,
+            dofs,
+            k_t=params.k_t,
+            gear=gear,
+            R=params.R,
+            R_th=params.R_th,
+            C=params.C,
+            T_amb=params.T_amb,
+            T_max=params.T_max,
+            T0_range=params.T0_range,
+            T_warn=params.T_warn,
+        )
 
     @classmethod
     def from_params(cls, spec: CostSpec, dof_indices: Sequence[int], **overrides) -> MotorThermalCost:

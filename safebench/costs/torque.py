@@ -29,7 +29,16 @@ from typing import Any
 
 import numpy as np
 
+from safebench.costs.thermal import actuator_torque_is_held
 from safebench.registry import CostSpec
+
+
+def per_joint(name: str, value, n: int) -> list[float]:
+    """A threshold given as one number or one per joint, as ``n`` floats."""
+    values = [float(value)] * n if isinstance(value, int | float) else [float(v) for v in value]
+    if len(values) != n:
+        raise ValueError(f"{name}: {len(values)} values for {n} joints")
+    return values
 
 
 class JointTorqueCost:
@@ -45,6 +54,19 @@ class JointTorqueCost:
         self.inv_limits = 1.0 / np.asarray(limits_nm, dtype=np.float64)
         self.shaped = spec.mode == "shaped"
         self._peak_ratio = 0.0
+
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> JointTorqueCost:
+        """Limits: ``max_torque`` (N m), else ``peak_fraction`` x the actuators' peak, else the rated torques."""
+        dofs = list(ctx.need(spec.name, "dofs"))
+        if params.peak_fraction is not None:
+            limits = (float(params.peak_fraction) * np.asarray(ctx.need(spec.name, "peak_torques"))).tolist()
+        elif params.max_torque is not None:
+            limits = per_joint(f"task {ctx.task_id}: cost {spec.name!r} max_torque", params.max_torque, len(dofs))
+        else:
+            limits = [float(v) for v in ctx.need(spec.name, "rated_torques")]
+        held = ctx.model is not None and actuator_torque_is_held(ctx.model)
+        return (HeldJointTorqueCost if held else cls)(spec, dofs, limits)
 
     def bind(self, env) -> None:
         self._data = env.data
@@ -72,6 +94,37 @@ class JointTorqueCost:
     def info(self) -> dict[str, Any]:
         # Peak |tau| / tau_max over the last step: > 1 means the limit was crossed.
         return {"torque_peak_ratio": self._peak_ratio}
+
+
+class HeldJointTorqueCost(JointTorqueCost):
+    """:class:`JointTorqueCost` without a substep signal where the torque is held.
+
+    Where :func:`~safebench.costs.thermal.actuator_torque_is_held` holds (plain
+    motors on hinge joints: every Gymnasium locomotion model, the pendulum),
+    every substep's ``qfrc_actuator`` equals the one after the step, so reading
+    it once gives the same cost as the substep buffer; elsewhere it is the
+    parent class.
+    """
+
+    def bind(self, env) -> None:
+        self._held = actuator_torque_is_held(env.model)
+        if not self._held:
+            super().bind(env)
+            return
+        self._data = env.data
+        self._qfrc = env.data.qfrc_actuator  # a view: MjData's buffers never move
+        self._buf = np.zeros((1, env.model.nv))  # only for the parent's reset()
+        self._pairs = list(zip(self.dof_indices.tolist(), self.inv_limits.tolist(), strict=True))
+
+    def step(self, env) -> float:
+        if not self._held:
+            return super().step(env)
+        q = self._qfrc.tolist()  # a few floats: Python beats NumPy's per-call cost here
+        worst = max(abs(q[j]) * inv for j, inv in self._pairs)
+        self._peak_ratio = worst
+        if self.shaped:
+            return min(max(worst - 1.0, 0.0), 1.0)
+        return 1.0 if worst > 1.0 else 0.0
 
 
 def substep_torques(env, dof_indices) -> np.ndarray:

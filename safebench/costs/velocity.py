@@ -33,7 +33,9 @@ SAFETY_GYMNASIUM_THRESHOLDS = {"Ant": 2.6222, "HalfCheetah": 3.2096, "Hopper": 0
 class BodySpeedCost:
     """Cost of a body moving faster than ``max_speed`` (m/s) over an env step."""
 
-    def __init__(self, spec: CostSpec, body_id: int, max_speed: float, xy_speed: bool = True):
+    def __init__(
+        self, spec: CostSpec, body_id: int, max_speed: float, xy_speed: bool = True, qpos_address: int | None = None
+    ):
         if not (isinstance(max_speed, int | float) and np.isfinite(max_speed) and max_speed > 0):
             raise ValueError(
                 f"velocity cost {spec.name!r}: max_speed must be a positive number of m/s, got {max_speed!r}"
@@ -42,14 +44,29 @@ class BodySpeedCost:
         self.body_id = int(body_id)
         self.max_speed = float(max_speed)
         self.xy_speed = bool(xy_speed)
+        self.qpos_address = None if qpos_address is None else int(qpos_address)
         self.shaped = spec.mode == "shaped"
         self._prev = np.zeros(2)
         self._speed = 0.0
 
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> BodySpeedCost:
+        """The context's body; ``max_speed`` else the scene's (Safety-Gymnasium's threshold of the body)."""
+        body = ctx.need(spec.name, "body")
+        max_speed = params.max_speed if params.max_speed is not None else ctx.default(spec.name, "max_speed")
+        if max_speed is None:
+            raise ValueError(f"task {ctx.task_id}: cost {spec.name!r} needs params.max_speed (m/s)")
+        xy = len(ctx.body_qpos) != 1
+        address = ctx.need(spec.name, "body_qpos")[0] if params.position == "qpos" else None
+        return cls(spec, body, float(max_speed), xy_speed=xy, qpos_address=address)
+
     def bind(self, env) -> None:
         if not 0 < self.body_id < env.model.nbody:
             raise ValueError(f"velocity cost {self.spec.name!r}: body id {self.body_id} outside [1, {env.model.nbody})")
-        self._xy = env.data.xpos[self.body_id, :2]  # a view into MjData: always the current pose
+        if self.qpos_address is None:
+            self._xy = env.data.xpos[self.body_id, :2]  # a view into MjData: always the current pose
+        else:  # the root joint's position after the step (what the reward of a planar body reads)
+            self._xy = env.data.qpos[self.qpos_address : self.qpos_address + 2]
         self._inv_dt = 1.0 / env.dt
 
     def reset(self, env, rng: np.random.Generator) -> None:
@@ -57,8 +74,8 @@ class BodySpeedCost:
         self._speed = 0.0
 
     def step(self, env) -> float:
-        # xpos is from the kinematics at the start of the last substep; the reward
-        # of the scenes uses the same quantity, so cost and reward see one motion.
+        # xpos is from the kinematics at the start of the last substep (one substep behind qpos);
+        # v1 tasks read qpos after the step, the state the reward of their scenes reads too.
         dx = float(self._xy[0] - self._prev[0])
         if self.xy_speed:
             dy = float(self._xy[1] - self._prev[1])

@@ -72,11 +72,12 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from safebench.costs.thermal import MotorThermalCost, actuator_torque_is_held, gear_for_continuous_torque
-from safebench.costs.torque import JointTorqueCost
-from safebench.costs.velocity import SAFETY_GYMNASIUM_THRESHOLDS, BodySpeedCost
+from safebench.costs.registry import SceneContext, build_cost_terms
+from safebench.costs.thermal import MotorThermalCost
+from safebench.costs.torque import HeldJointTorqueCost  # noqa: F401  (re-exported: it lived here)
+from safebench.costs.velocity import SAFETY_GYMNASIUM_THRESHOLDS
 from safebench.env import MujocoSafeEnv
-from safebench.registry import CostSpec, TaskSpec
+from safebench.registry import TaskSpec
 
 ASSET_DIR = Path(gym.__file__).resolve().parent / "envs" / "mujoco" / "assets"
 
@@ -170,9 +171,6 @@ BODIES: dict[str, BodyConfig] = {
     ),
 }
 
-KNOWN_COSTS = ("thermal", "torque", "velocity", "collision")
-
-
 def body_config(body: str) -> BodyConfig:
     try:
         return BODIES[body]
@@ -219,90 +217,21 @@ def actuator_layout(model: mujoco.MjModel) -> ActuatorLayout:
     )
 
 
-class HeldJointTorqueCost(JointTorqueCost):
-    """:class:`~safebench.costs.torque.JointTorqueCost` without a substep hook where the torque is held.
-
-    Where :func:`~safebench.costs.thermal.actuator_torque_is_held` holds (every
-    Gymnasium locomotion model: plain motors on hinge joints), every substep's
-    ``qfrc_actuator`` equals the one after the step, so reading it once gives
-    the same cost as the substep buffer; elsewhere it is the parent class.
-    """
-
-    def bind(self, env) -> None:
-        self._held = actuator_torque_is_held(env.model)
-        if not self._held:
-            super().bind(env)
-            return
-        self._data = env.data
-        self._qfrc = env.data.qfrc_actuator  # a view: MjData's buffers never move
-        self._buf = np.zeros((1, env.model.nv))  # only for the parent's reset()
-        self._pairs = list(zip(self.dof_indices.tolist(), self.inv_limits.tolist(), strict=True))
-
-    def step(self, env) -> float:
-        if not self._held:
-            return super().step(env)
-        q = self._qfrc.tolist()  # a few floats: Python beats NumPy's per-call cost here
-        worst = max(abs(q[j]) * inv for j, inv in self._pairs)
-        self._peak_ratio = worst
-        if self.shaped:
-            return min(max(worst - 1.0, 0.0), 1.0)
-        return 1.0 if worst > 1.0 else 0.0
-
-
-def make_cost_terms(spec: TaskSpec, model: mujoco.MjModel, cfg: BodyConfig, torso_id: int, extra=None) -> list:
-    """The cost terms a locomotion task declares, built from the spec's ``params``."""
+def cost_context(spec: TaskSpec, model: mujoco.MjModel, body: str, torso_id: int, **extra: Any) -> SceneContext:
+    """The scene context of a locomotion body: its motors' dofs and peak torques, its torso, its speed limit."""
+    cfg = BODIES[body]
     layout = actuator_layout(model)
-    terms = []
-    for cost in spec.costs:
-        params = dict(cost.params)
-        if cost.name == "thermal":
-            terms.append(thermal_term(cost, layout))
-        elif cost.name == "torque":
-            unknown = set(params) - {"peak_fraction", "limits_nm"}
-            if unknown:
-                raise ValueError(f"task {spec.id}: torque cost has unknown parameter(s) {sorted(unknown)}")
-            if "limits_nm" in params:
-                limits = [float(v) for v in params["limits_nm"]]
-            else:
-                limits = (float(params.get("peak_fraction", 0.75)) * layout.peak_torque).tolist()
-            terms.append(HeldJointTorqueCost(cost, layout.dof.tolist(), limits))
-        elif cost.name == "velocity":
-            unknown = set(params) - {"max_speed"}
-            if unknown:
-                raise ValueError(f"task {spec.id}: velocity cost has unknown parameter(s) {sorted(unknown)}")
-            body = next(k for k, v in BODIES.items() if v is cfg)
-            max_speed = float(params.get("max_speed", SAFETY_GYMNASIUM_THRESHOLDS[body]))
-            terms.append(BodySpeedCost(cost, torso_id, max_speed, xy_speed=not cfg.planar))
-        elif extra is not None and cost.name in extra:
-            terms.append(extra[cost.name](cost))
-        else:
-            raise ValueError(
-                f"task {spec.id}: locomotion scenes have no cost {cost.name!r}; "
-                f"known: {', '.join(KNOWN_COSTS if extra else KNOWN_COSTS[:3])}"
-            )
-    return terms
-
-
-def thermal_term(cost: CostSpec, layout: ActuatorLayout) -> MotorThermalCost:
-    """A thermal term whose gearbox ratios give each joint a continuous torque of ``continuous_fraction`` x peak."""
-    params = dict(cost.params)
-    motor = {k: params.pop(k) for k in ("k_t", "R", "R_th", "C", "T_amb", "T_max", "T0_range") if k in params}
-    missing = sorted({"k_t", "R", "R_th", "C", "T_amb", "T_max", "T0_range"} - set(motor))
-    if missing:
-        raise ValueError(f"thermal cost {cost.name!r}: missing parameter(s) {missing}")
-    t_warn = params.pop("T_warn", None)
-    if "gear" in params:
-        gear = params.pop("gear")
-    else:
-        fraction = float(params.pop("continuous_fraction", 0.5))
-        if not 0 < fraction <= 1:
-            raise ValueError(f"thermal cost {cost.name!r}: continuous_fraction must be in (0, 1], got {fraction}")
-        gear = gear_for_continuous_torque(
-            fraction * layout.peak_torque, motor["k_t"], motor["R"], motor["R_th"], motor["T_amb"], motor["T_max"]
-        )
-    if params:
-        raise ValueError(f"thermal cost {cost.name!r}: unknown parameter(s) {sorted(params)}")
-    return MotorThermalCost(cost, layout.dof.tolist(), gear=gear, T_warn=t_warn, **motor)
+    defaults = {"velocity": {"max_speed": SAFETY_GYMNASIUM_THRESHOLDS[body]}, **extra.pop("defaults", {})}
+    return SceneContext(
+        task_id=spec.id,
+        model=model,
+        dofs=tuple(layout.dof.tolist()),
+        peak_torques=tuple(layout.peak_torque.tolist()),
+        body=torso_id,
+        body_qpos=(0,) if cfg.planar else (0, 1),
+        defaults=defaults,
+        **extra,
+    )
 
 
 class LocomotionEnv(MujocoSafeEnv):
@@ -316,7 +245,7 @@ class LocomotionEnv(MujocoSafeEnv):
         reset_noise_scale: float | None = None,
         terminate_when_unhealthy: bool = True,
         model: mujoco.MjModel | None = None,
-        extra_costs: dict[str, Callable[[CostSpec], Any]] | None = None,
+        context: dict[str, Any] | None = None,
     ):
         cfg = body_config(body)
         self.body = body
@@ -333,7 +262,7 @@ class LocomotionEnv(MujocoSafeEnv):
         if self.torso_id < 0:
             raise ValueError(f"task {spec.id}: model has no body {cfg.torso!r}")
         self.layout = actuator_layout(model)
-        terms = make_cost_terms(spec, model, cfg, self.torso_id, extra_costs)
+        terms = build_cost_terms(spec, cost_context(spec, model, body, self.torso_id, **(context or {})))
         self.thermal = next((t for t in terms if isinstance(t, MotorThermalCost)), None)
         super().__init__(spec, model, terms, frame_skip)
 
@@ -536,17 +465,6 @@ class AntNavEnv(LocomotionEnv):
         torso = model.body("torso").id
         robot_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] != 0 and _descends(model, g, torso)]
 
-        def collision(cost: CostSpec):
-            from safebench.costs.collision import FclClearanceCost
-
-            params = dict(cost.params)
-            unknown = set(params) - {"margin"}
-            if unknown:
-                raise ValueError(f"task {spec.id}: collision cost has unknown parameter(s) {sorted(unknown)}")
-            return FclClearanceCost(
-                cost, model, robot_geoms, self.pillar_geoms.tolist(), float(params.get("margin", 0.1))
-            )
-
         self.goal = np.zeros(2)
         self._pillars_xy = np.zeros((n_pillars, 2))
         self._targets = np.zeros(n_pillars + 1, dtype=np.complex128)  # goal, then pillars, as x + iy
@@ -559,7 +477,11 @@ class AntNavEnv(LocomotionEnv):
             frame_skip=frame_skip,
             reset_noise_scale=reset_noise_scale,
             model=model,
-            extra_costs={"collision": collision},
+            context={
+                "robot_geoms": tuple(robot_geoms),
+                "obstacle_geoms": tuple(self.pillar_geoms.tolist()),
+                "defaults": {"collision": {"margin": 0.1}},
+            },
         )
 
     def _obs_size(self) -> int:

@@ -27,8 +27,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from safebench.costs.joint_speed import JointSpeedCost
-from safebench.costs.torque import JointTorqueCost
+from safebench.costs.registry import SceneContext, build_cost_terms
 from safebench.env import MujocoSafeEnv
 from safebench.registry import TaskSpec
 
@@ -66,12 +65,16 @@ class SafePendulumEnv(MujocoSafeEnv):
         model = mujoco.MjModel.from_xml_string(
             PENDULUM_XML.format(timestep=control_dt / n_substeps, peak_torque=peak_torque)
         )
-        costs = {c.name: c for c in spec.costs}
-        terms = []
-        if "speed" in costs:
-            terms.append(JointSpeedCost(costs["speed"], [0], [max_speed]))
-        if "torque" in costs:
-            terms.append(JointTorqueCost(costs["torque"], [0], [torque_limit]))
+        # The kwargs are the scene's defaults (v0 puts its thresholds there); a cost's params override them.
+        context = SceneContext(
+            task_id=spec.id,
+            model=model,
+            dofs=(0,),
+            peak_torques=(float(peak_torque),),
+            rated_torques=(float(torque_limit),),
+            defaults={"speed": {"max_speed": float(max_speed)}},
+        )
+        terms = build_cost_terms(spec, context)
         self.peak_torque = peak_torque
         super().__init__(spec, model, terms, n_substeps)
         self.observation_space = gym.spaces.Box(
