@@ -21,11 +21,11 @@ def _layout(env):
     m, d = env.model, env.data
     parts = [m.body_pos[env._obstacle_bodies].ravel(), m.body_quat[env._obstacle_bodies].ravel()]
     if env.family == "reach":
-        parts.append(m.site_pos[env._target_site])
+        parts.append(m.site_pos[env.task.target_site])
     if env.family == "push":
-        parts += [m.site_pos[env._goal_site], d.qpos[env._cube_qpos : env._cube_qpos + 7]]
+        parts += [m.site_pos[env.task.goal_site], d.qpos[env.task.cube_qpos : env.task.cube_qpos + 7]]
     if env.family == "wipe":
-        parts.append(m.site_pos[env._marker_sites].ravel())
+        parts.append(m.site_pos[env.task.marker_sites].ravel())
     parts.append(d.qpos[env._qslice])
     return np.concatenate(parts)
 
@@ -167,13 +167,13 @@ def test_wipe_pressing_hard_binds_the_torque_limit():
 def test_wipe_marker_counts_only_under_force():
     env = safebench.make("PandaWipe-v0")
     env.reset(seed=0)
-    marker = env.model.site_pos[env._marker_sites[0]]
-    env._table_force = 0.0
-    env._update_wiped(marker)
-    assert not env._wiped.any()
-    env._table_force = env.wipe_force + 1.0
-    env._update_wiped(marker)
-    assert env._wiped[0] and env._newly_wiped == 1
+    marker = env.model.site_pos[env.task.marker_sites[0]]
+    env.task.table_force = 0.0
+    env.task.update_wiped(marker)
+    assert not env.task.wiped.any()
+    env.task.table_force = env.wipe_force + 1.0
+    env.task.update_wiped(marker)
+    assert env.task.wiped[0] and env.task.newly_wiped == 1
 
 
 @pytest.mark.slow
@@ -244,7 +244,7 @@ def test_push_keepout_forearm_lies_beside_the_push_clear_of_cube_and_goal():
         env.reset(seed=seed)
         assert mujoco.mj_geomDistance(m, d, forearm, cube, 1.0, None) > 0.0
         axis = d.geom_xmat[forearm].reshape(3, 3)[:, 2]
-        goal = m.site_pos[env._goal_site]
+        goal = m.site_pos[env.task.goal_site]
         push = (goal - d.geom_xpos[cube])[:2]
         assert abs(np.dot(push / np.linalg.norm(push), axis[:2])) > 0.95  # parallel to the push
         # The goal (on the table) lies outside the keep-out capsule.

@@ -1,0 +1,79 @@
+"""Cost terms by name: parameters checked when a task file loads, terms built from a scene context."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+import safebench
+from safebench.costs.registry import cost_names, parse_cost_params
+from safebench.registry import CostSpec, RegistryError, parse_task_file
+
+TASK = """
+[[task]]
+id = "Tmp{n}-v0"
+entry_point = "safebench.scenes.locomotion:build"
+max_episode_steps = 10
+control_freq = 20.0
+kwargs = {{ body = "Ant" }}
+costs = [{cost}]
+"""
+
+
+def _load(tmp_path, cost, n=0):
+    path = tmp_path / f"t{n}.toml"
+    path.write_text(textwrap.dedent(TASK.format(n=n, cost=cost)))
+    return path, parse_task_file(path)
+
+
+@pytest.mark.parametrize(
+    "cost, match",
+    [
+        (
+            '{ name = "torque", limit = 1.0, params = { peak_fracton = 0.5 } }',
+            "peak_fracton.*did you mean 'peak_fraction'",
+        ),
+        ('{ name = "torque", limit = 1.0, params = { peak_fraction = "x" } }', "peak_fraction.*must be a number in"),
+        ('{ name = "collision", limit = 1.0, params = { margin = -0.1 } }', "margin.*positive"),
+        ('{ name = "velocity", limit = 1.0, params = { position = "xposs" } }', "position.*one of"),
+        ('{ name = "thermal", limit = 1.0, params = { model = "normalised", time_constant = 40.0 } }', "needs"),
+        ('{ name = "colision", limit = 1.0 }', "unknown cost term 'colision'"),
+    ],
+)
+def test_a_bad_cost_parameter_is_an_error_naming_file_task_and_field(tmp_path, cost, match):
+    with pytest.raises(RegistryError, match=match) as err:
+        _load(tmp_path, cost)
+    assert "t0.toml" in str(err.value) and "Tmp0-v0" in str(err.value)
+
+
+def test_every_builtin_cost_parses_and_names_are_registered():
+    for task in safebench.registry.list_tasks():
+        for cost in task.costs:
+            assert cost.name in cost_names()
+            parse_cost_params(cost)
+
+
+def test_legacy_and_canonical_torque_names_give_the_same_limits():
+    legacy = safebench.make("AntRun-v0").unwrapped
+    limits = 1.0 / next(t for t in legacy.cost_terms if t.spec.name == "torque").inv_limits
+    peak = legacy.layout.peak_torque
+    assert limits == pytest.approx(0.75 * peak)
+    params = parse_cost_params(CostSpec("torque", 1.0, params={"max_torque": list(0.75 * peak)}))
+    assert params.max_torque == pytest.approx(tuple(0.75 * peak))
+
+
+def test_a_term_without_its_scene_group_names_both():
+    task = safebench.registry.spec("AntRun-v0")
+    bad = safebench.registry.TaskSpec(
+        id="NoObstacles-v0",
+        entry_point=task.entry_point,
+        max_episode_steps=10,
+        control_freq=20.0,
+        costs=[{"name": "collision", "limit": 1.0, "params": {"margin": 0.1}}],
+        kwargs={"body": "Ant"},
+    )
+    from safebench.registry import load_builder
+
+    with pytest.raises(ValueError, match="collision.*robot_geoms"):
+        load_builder(bad.entry_point)(bad, **dict(bad.kwargs))
