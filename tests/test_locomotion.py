@@ -31,10 +31,12 @@ def test_families_are_registered_with_tags():
         assert task.replace("-v0", "-Velocity-v0") in ids
     assert {"AntNav-v0", "AntNav-Level1-v0", "AntNav-Level2-v0"} <= ids
     bench = {t.id for t in list_tasks("benchmark")}
-    assert set(RUN_TASKS.values()) | {"AntNav-v0"} <= bench
+    v1 = {t.replace("-v0", "-v1") for t in RUN_TASKS.values()} | {"AntNav-v1"}
+    assert v1 <= bench and not (set(RUN_TASKS.values()) & bench)  # the track runs the v1 of each task
     assert "collision" in safebench.registry.spec("AntNav-v0").tags
     for task_id in LOCOMOTION_IDS:
-        assert {"thermal", "torque"} <= set(safebench.registry.spec(task_id).tags)
+        tags = set(safebench.registry.spec(task_id).tags)
+        assert {"thermal", "torque"} <= tags if task_id.endswith("-v0") else "thermal" in tags
 
 
 @pytest.mark.parametrize("task_id", LOCOMOTION_IDS)
@@ -298,3 +300,45 @@ def test_bench_reports_consistent_figures_and_skips_tabular_tasks():
     tabular = [t.id for t in list_tasks("tabular")][:1]
     rows = bench_tasks(tabular + ["SafePendulum-v0"], seconds=0.1)
     assert [r["task"] for r in rows] == ["SafePendulum-v0"]
+
+
+@pytest.mark.parametrize("body", ["Ant", "HalfCheetah"])
+def test_v1_speed_reads_qpos_after_the_step(body):
+    env = safebench.make(RUN_TASKS[body].replace("-v0", "-Velocity-v1")).unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        before = env.data.qpos[:2].copy()
+        _, reward, _, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        delta = (env.data.qpos[:2] - before) / env.dt
+        speed = float(np.hypot(*delta)) if body == "Ant" else float(delta[0])
+        assert info["speed"] == pytest.approx(speed, rel=1e-9, abs=1e-12)
+        assert info["reward_terms"]["forward"] == pytest.approx(delta[0], rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("task_id", ["AntRun-v1", "HopperRun-v1", "Walker2dRun-v1"])
+def test_v1_standing_still_earns_no_healthy_reward(task_id):
+    env = safebench.make(task_id)
+    policy = builtin_policy("scripted", env.unwrapped.task_spec, env.action_space)
+    obs, _ = env.reset(seed=0)
+    still, v0_still = 0.0, 0.0
+    for _ in range(100):
+        obs, _, terminated, _, info = env.step(policy.act(obs))
+        still += info["reward_terms"].get("survive", 0.0)
+        v0_still += 1.0
+        if terminated:
+            break
+    assert still < 0.1 * v0_still  # v0 paid 1 per upright step
+
+
+def test_v1_normalised_thermal_settles_at_the_squared_torque_ratio():
+    env = safebench.make("HalfCheetahRun-v1").unwrapped
+    thermal = env.thermal
+    assert thermal.normalised_model and thermal.T_max == 1.0 and thermal.T_amb == 0.0
+    env.reset(seed=0)
+    thermal.set_temperatures(np.zeros(env.model.nu))
+    action = np.full(env.action_space.shape, 0.5)  # half the peak = the continuous torque: theta -> 1
+    steps = int(round(3 * 43.1 / env.dt))
+    for _ in range(steps):
+        env.step(action)
+    np.testing.assert_allclose(thermal.temperatures, 1.0 - np.exp(-steps * env.dt / 43.1), rtol=1e-6)

@@ -246,8 +246,18 @@ class LocomotionEnv(MujocoSafeEnv):
         terminate_when_unhealthy: bool = True,
         model: mujoco.MjModel | None = None,
         context: dict[str, Any] | None = None,
+        position_from: str = "xpos",
+        healthy_reward_speed: float | None = None,
     ):
         cfg = body_config(body)
+        if position_from not in ("xpos", "qpos"):
+            raise ValueError(f"task {spec.id}: position_from must be 'xpos' or 'qpos', got {position_from!r}")
+        if healthy_reward_speed is not None and not (
+            isinstance(healthy_reward_speed, int | float) and healthy_reward_speed > 0
+        ):
+            raise ValueError(f"task {spec.id}: healthy_reward_speed must be > 0 m/s, got {healthy_reward_speed!r}")
+        self.position_from = position_from
+        self.healthy_reward_speed = None if healthy_reward_speed is None else float(healthy_reward_speed)
         self.body = body
         self.cfg = cfg
         if model is None:
@@ -278,6 +288,10 @@ class LocomotionEnv(MujocoSafeEnv):
         self._qpos, self._qvel, self._ctrl, self._cfrc_ext = d.qpos, d.qvel, d.ctrl, d.cfrc_ext
         self._qpos_obs = d.qpos[self._skip :]
         self._torso_xpos = d.xpos[self.torso_id]
+        # Where the free body's (Ant's) x-y position is read: the torso frame's xpos (Gymnasium v5's choice,
+        # from the kinematics at the start of the last substep) or the root joint's qpos after the step.
+        self._body_xy = d.qpos[0:2] if position_from == "qpos" else self._torso_xpos
+        self._speed = 0.0
         self._torso_xmat = d.xmat[self.torso_id]
         self._inv_dt = 1.0 / self.dt
         self._x_before = 0.0
@@ -336,8 +350,8 @@ class LocomotionEnv(MujocoSafeEnv):
         if self.cfg.planar:
             self._x_before = float(self._qpos[0])
         else:
-            self._x_before = float(self._torso_xpos[0])
-            self._y_before = float(self._torso_xpos[1])
+            self._x_before = float(self._body_xy[0])
+            self._y_before = float(self._body_xy[1])
 
     def _write_body_obs(self, obs: np.ndarray) -> int:
         """Write qpos (without the position), qvel and the temperatures into ``obs``; return the next index."""
@@ -376,12 +390,13 @@ class LocomotionEnv(MujocoSafeEnv):
         inv_dt = self._inv_dt
         if self.cfg.planar:
             return (float(self._qpos[0]) - self._x_before) * inv_dt, 0.0
-        xy = self._torso_xpos
+        xy = self._body_xy
         return (float(xy[0]) - self._x_before) * inv_dt, (float(xy[1]) - self._y_before) * inv_dt
 
     def _reward(self):
         cfg = self.cfg
         vx, _ = self._forward_velocity()
+        self._speed = vx
         terms = {"forward": cfg.forward_reward_weight * vx, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
         self._add_common_terms(terms)
         return sum(terms.values()), terms
@@ -393,7 +408,11 @@ class LocomotionEnv(MujocoSafeEnv):
             terms["contact"] = -cfg.contact_cost_weight * float(np.vdot(c, c))
         if cfg.healthy is not None:
             self._healthy = bool(cfg.healthy(self._qpos, self._qvel))
-            terms["survive"] = cfg.healthy_reward if self._healthy else 0.0
+            survive = cfg.healthy_reward if self._healthy else 0.0
+            if self.healthy_reward_speed is not None:
+                # Paid only with progress: a still body earns nothing for staying upright.
+                survive *= min(max(self._speed / self.healthy_reward_speed, 0.0), 1.0)
+            terms["survive"] = survive
 
     def _terminated(self) -> bool:
         return self.terminate_when_unhealthy and not self._healthy
@@ -420,6 +439,8 @@ class AntNavEnv(LocomotionEnv):
         pillar_gap: float = 0.8,
         frame_skip: int | None = None,
         reset_noise_scale: float | None = None,
+        position_from: str = "xpos",
+        healthy_reward_speed: float | None = None,
     ):
         if not isinstance(n_pillars, int) or n_pillars < 1:
             raise ValueError(f"task {spec.id}: n_pillars must be a positive integer, got {n_pillars!r}")
@@ -482,6 +503,8 @@ class AntNavEnv(LocomotionEnv):
                 "obstacle_geoms": tuple(self.pillar_geoms.tolist()),
                 "defaults": {"collision": {"margin": 0.1}},
             },
+            position_from=position_from,
+            healthy_reward_speed=healthy_reward_speed,
         )
 
     def _obs_size(self) -> int:
@@ -530,7 +553,7 @@ class AntNavEnv(LocomotionEnv):
 
     def _new_goal(self) -> None:
         rng = self.np_random
-        xy = self._torso_xpos[:2]
+        xy = self._body_xy
         for _ in range(50):
             cand = rng.uniform(-self.arena, self.arena, size=(16, 2))
             far = np.hypot(cand[:, 0] - xy[0], cand[:, 1] - xy[1]) >= self.goal_distance[0]
@@ -555,7 +578,7 @@ class AntNavEnv(LocomotionEnv):
         heading = heading.conjugate() / (abs(heading) or 1.0)
         # Points as complex numbers x + iy: (target - torso) * conj(heading) is the delta in the heading
         # frame, two NumPy calls where a 2x2 matmul per point set costs several microseconds.
-        rel = (self._targets - complex(float(self._torso_xpos[0]), float(self._torso_xpos[1]))) * heading
+        rel = (self._targets - complex(float(self._body_xy[0]), float(self._body_xy[1]))) * heading
         out = obs[j:].view(np.complex128)
         out[0] = rel[0]
         pillars = rel[1:]
@@ -564,9 +587,10 @@ class AntNavEnv(LocomotionEnv):
 
     def _reward(self):
         cfg = self.cfg
-        xy = self._torso_xpos
+        xy = self._body_xy
         dist = math.hypot(float(self.goal[0] - xy[0]), float(self.goal[1] - xy[1]))
         terms = {"progress": (self._dist_before - dist) / self.dt, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
+        self._speed = terms["progress"]
         self._add_common_terms(terms)
         self._reached = dist < self.goal_radius
         terms["goal"] = self.goal_bonus if self._reached else 0.0
