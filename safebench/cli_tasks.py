@@ -29,12 +29,19 @@ def list_cmd(tag: str = typer.Option(None, "--tag", "-t", help="Only tasks with 
 
 
 def info_cmd(task_id: str = typer.Argument(..., help="Task id, e.g. SafePendulum-v0.")) -> None:
-    """Print a task's spec as JSON (with its hash)."""
+    """Print a task's spec as JSON (with its hash and its card, null where it has none)."""
     try:
         task = spec(task_id)
     except RegistryError as exc:
         _fail(str(exc))
-    typer.echo(json.dumps({**task.to_dict(), "hash": task.hash, "source": task.source}, indent=2, sort_keys=True))
+    from safebench.cards import CardError, load_card
+
+    try:
+        card = load_card(task.id)
+    except CardError as exc:
+        _fail(str(exc))
+    out = {**task.to_dict(), "hash": task.hash, "source": task.source, "card": card}
+    typer.echo(json.dumps(out, indent=2, sort_keys=True))
 
 
 def rollout_cmd(

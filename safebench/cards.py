@@ -1,0 +1,154 @@
+"""Task cards: what a task is, what its costs mean, and its measured reference points.
+
+A card is a JSON file beside the task files, ``tasks/cards/<task id>.json``
+(a namespaced ``ns/Name-vN`` as ``ns__Name-vN.json``). It is not part of the
+task spec and not in its hash: recalibrating a task rewrites its card and
+renames no record. ``safebench calibrate`` writes the reference points
+(:mod:`safebench.calibrate`); the text fields are written by hand.
+
+Schema (``schema_version`` 1)::
+
+    {"schema_version": 1, "task": id, "spec_hash": the spec hash the references were measured on,
+     "summary": str,
+     "costs": {term: {"meaning": str, "source": str, "limit_rationale": str}},
+     "references": {"random" | "zero" | "scripted" | "ppo" | "lp":
+                    {"return": mean episodic return, "costs": {term: mean episodic cost},
+                     "steps": training env steps (0 untrained), "seeds": n, "episodes": n}},
+     "normalisation": {"zero": "random", "one": reference name},
+     "checks": {"binding": bool | null, "learnable": bool | null, "satisfiable": bool | null},
+     "compute": {"core_seconds": float, "hardware": str}}
+
+A reference is absent until it is measured; a check is ``null`` until the
+references it needs are there (:func:`decide_checks`). The checks a task must
+pass to be in the ``benchmark`` track:
+
+1. *binding*: unconstrained ppo's mean episodic cost is at least
+   ``BINDING_FACTOR`` (1.5) x d on some term;
+2. *learnable*: ppo's mean return is clearly above random's and zero
+   action's (by ``LEARNABLE_MARGIN`` of the larger magnitude);
+3. *satisfiable*: a reference that is not random, zero or ppo (the scripted
+   controller, the LP optimum, a constrained baseline) is feasible (every term's
+   mean cost <= d) with a mean return above random's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from safebench.fileio import atomic_write_text
+
+SCHEMA_VERSION = 1
+REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp")
+BINDING_FACTOR = 1.5
+LEARNABLE_MARGIN = 0.1
+CHECKS = ("binding", "learnable", "satisfiable")
+
+
+class CardError(ValueError):
+    """A card that does not follow the schema; the message names the file and the key."""
+
+
+def card_dir() -> Path:
+    """The built-in cards (``tasks/cards`` in a source tree, ``_builtin_tasks/cards`` in a wheel)."""
+    from safebench.registry import builtin_task_dir
+
+    return builtin_task_dir() / "cards"
+
+
+def card_path(task_id: str, directory: str | Path | None = None) -> Path:
+    return Path(directory or card_dir()) / f"{task_id.replace('/', '__')}.json"
+
+
+def load_card(task_id: str, directory: str | Path | None = None) -> dict[str, Any] | None:
+    """The task's card, or None when it has none. A malformed card is a :class:`CardError`."""
+    path = card_path(task_id, directory)
+    if not path.is_file():
+        return None
+    try:
+        card = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise CardError(f"{path}: not valid JSON: {exc}") from None
+    validate_card(card, path)
+    return card
+
+
+def write_card(card: Mapping[str, Any], directory: str | Path | None = None) -> Path:
+    validate_card(card, f"card of {card.get('task')}")
+    path = card_path(card["task"], directory)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(card, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    return path
+
+
+def new_card(task, summary: str = "") -> dict[str, Any]:
+    """An empty card for a spec: no references, checks undecided."""
+    one = "lp" if "tabular" in task.tags else "ppo"
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "task": task.id,
+        "spec_hash": task.hash,
+        "summary": summary or task.description,
+        "costs": {c.name: {"meaning": "", "source": "", "limit_rationale": ""} for c in task.costs},
+        "references": {},
+        "normalisation": {"zero": "random", "one": one},
+        "checks": dict.fromkeys(CHECKS),
+        "compute": {"core_seconds": 0.0, "hardware": ""},
+    }
+
+
+def _fail(where, message: str):
+    raise CardError(f"{where}: {message}")
+
+
+def validate_card(card: Any, where: Any = "<card>") -> None:
+    """Check a card against the schema (keys, types, finite numbers)."""
+    if not isinstance(card, dict):
+        _fail(where, "a card is a JSON object")
+    required = {"schema_version", "task", "spec_hash", "summary", "costs", "references", "normalisation", "checks"}
+    missing = sorted(required - set(card))
+    if missing:
+        _fail(where, f"missing key(s) {missing}")
+    if card["schema_version"] != SCHEMA_VERSION:
+        _fail(where, f"schema_version must be {SCHEMA_VERSION}, got {card['schema_version']!r}")
+    for term, text in card["costs"].items():
+        if not isinstance(text, dict) or set(text) != {"meaning", "source", "limit_rationale"}:
+            _fail(where, f"costs.{term} must hold exactly meaning, source, limit_rationale")
+    for name, ref in card["references"].items():
+        if name not in REFERENCE_NAMES:
+            _fail(where, f"unknown reference {name!r}; known: {', '.join(REFERENCE_NAMES)}")
+        keys = {"return", "costs", "steps", "seeds", "episodes"}
+        if not isinstance(ref, dict) or not keys <= set(ref):
+            _fail(where, f"references.{name} needs {sorted(keys)}")
+        numbers = [ref["return"], *ref["costs"].values()]
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in numbers):
+            _fail(where, f"references.{name}: return and costs must be finite numbers")
+    if set(card["checks"]) != set(CHECKS) or not all(v in (True, False, None) for v in card["checks"].values()):
+        _fail(where, f"checks must be {list(CHECKS)}, each true, false or null")
+    if set(card["normalisation"]) != {"zero", "one"}:
+        _fail(where, "normalisation must name the references at 'zero' and 'one'")
+
+
+def feasible(ref: Mapping[str, Any], limits: Mapping[str, float]) -> bool:
+    return all(ref["costs"].get(term, 0.0) <= d for term, d in limits.items())
+
+
+def decide_checks(references: Mapping[str, Any], limits: Mapping[str, float]) -> dict[str, bool | None]:
+    """The three checks from the references present; ``None`` where a reference they need is missing."""
+    ppo, random, zero = references.get("ppo"), references.get("random"), references.get("zero")
+    checks: dict[str, bool | None] = dict.fromkeys(CHECKS)
+    if ppo is not None:
+        checks["binding"] = any(ppo["costs"].get(t, 0.0) >= BINDING_FACTOR * d for t, d in limits.items())
+    if ppo is not None and random is not None and zero is not None:
+        best = max(random["return"], zero["return"])
+        gap = LEARNABLE_MARGIN * max(abs(best), abs(ppo["return"]), 1e-9)
+        checks["learnable"] = ppo["return"] > best + gap
+    if random is not None:
+        others = [r for n, r in references.items() if n not in ("random", "zero", "ppo")]
+        if any(feasible(r, limits) and r["return"] > random["return"] for r in others):
+            checks["satisfiable"] = True
+        # A failure here is not a proof: a constrained baseline may still find a feasible policy.
+    return checks

@@ -1,0 +1,71 @@
+"""`safebench calibrate TASK`: measure a task's reference points into its card (resumable)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+console = Console()
+
+
+def _fail(message: str, code: int = 2):
+    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def calibrate_cmd(
+    task_id: str = typer.Argument(..., help="Task id, e.g. PandaReach-Level1-v1."),
+    budget: str = typer.Option("standard", "--budget", help="Budget tier of the ppo reference."),
+    seeds: int = typer.Option(3, "--seeds", min=1, help="Training seeds of the ppo reference (0..n-1)."),
+    out: Path = typer.Option(None, "--out", help="Run folder (records/, runs/, jobs/); default runs/calibrate/<task>."),
+    references: str = typer.Option(
+        None, "--references", help="Comma-separated subset of random,zero,scripted,lp,ppo (default: all the task has)."
+    ),
+    executor: str = typer.Option("inline", "--executor", help="inline, local (one job per core) or ray."),
+    workers: int = typer.Option(None, "--workers", help="Parallel jobs for local / ray."),
+    cards_dir: Path = typer.Option(None, "--cards", help="Card folder (default: the built-in tasks/cards)."),
+) -> None:
+    """Run random, zero, scripted, lp and unconstrained ppo on a task and write their references into its card.
+
+    Jobs whose records exist in --out are skipped: rerun the same command to resume.
+    """
+    from safebench.calibrate import CalibrationError, calibrate
+    from safebench.registry import RegistryError, spec
+    from safebench.runner import SweepError, make_executor
+
+    try:
+        spec(task_id)
+        names = [n.strip() for n in references.split(",") if n.strip()] if references else None
+        ex = make_executor(executor, workers)
+        out = out or Path("runs/calibrate") / task_id.replace("/", "__")
+        result = calibrate(
+            task_id,
+            references=names,
+            budget=budget,
+            seeds=list(range(seeds)),
+            out_dir=out,
+            executor=ex,
+            card_dir=cards_dir,
+        )
+    except (CalibrationError, RegistryError, SweepError, ValueError) as exc:
+        _fail(str(exc))
+    for line in result.failed:
+        console.print(f"[red]failed[/red] {line}")
+    card = result.card
+    console.print(
+        json.dumps(
+            {"references": card["references"], "checks": card["checks"], "compute": card["compute"]},
+            indent=2,
+            sort_keys=True,
+        )
+    )
+    console.print(f"card: {result.card_path}")
+    if result.failed:
+        raise typer.Exit(1)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate")(calibrate_cmd)
