@@ -1,0 +1,114 @@
+"""Task cards: schema, the three benchmark checks, `safebench info`'s card, and `safebench calibrate` end to end."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import pytest
+from typer.testing import CliRunner
+
+import safebench
+from safebench import cards
+from safebench.cli import app
+
+CARD_FILES = sorted(cards.card_dir().glob("*.json"))
+BENCHMARK = [t.id for t in safebench.registry.list_tasks("benchmark")]
+
+
+def _ref(ret, **costs):
+    return {"return": ret, "costs": costs, "steps": 0, "seeds": 1, "episodes": 10}
+
+
+@pytest.mark.parametrize("path", CARD_FILES, ids=[p.stem for p in CARD_FILES])
+def test_every_card_follows_the_schema_and_describes_its_task(path):
+    card = json.loads(path.read_text())
+    cards.validate_card(card, path)
+    task = safebench.registry.spec(card["task"])
+    assert cards.card_path(task.id) == path
+    assert set(card["costs"]) == {c.name for c in task.costs}
+    for term, text in card["costs"].items():
+        assert all(text[k].strip() for k in ("meaning", "source", "limit_rationale")), f"{task.id}: {term}"
+    for ref in card["references"].values():
+        assert set(ref["costs"]) == {c.name for c in task.costs}
+
+
+@pytest.mark.parametrize("task_id", BENCHMARK)
+def test_benchmark_card_passes_every_decidable_check(task_id):
+    """binding (ppo >= 1.5 d on a term), learnable (ppo clearly above random and zero), satisfiable."""
+    task = safebench.registry.spec(task_id)
+    card = cards.load_card(task_id)
+    if card is None:
+        pytest.skip(f"{task_id} has no card yet")
+    if card["spec_hash"] != task.hash:
+        warnings.warn(f"{task_id}: card measured on spec {card['spec_hash'][:8]}, now {task.hash[:8]}", stacklevel=1)
+        pytest.skip(f"{task_id}: card is stale (spec changed since calibration)")
+    decided = cards.decide_checks(card["references"], task.cost_limits)
+    assert card["checks"] == decided  # the card's verdicts follow from its own references
+    for check, verdict in decided.items():
+        assert verdict in (True, None), f"{task_id} fails the {check} check: {card['references']}"
+
+
+def test_uncalibrated_benchmark_tasks_are_listed():
+    missing = []
+    for task_id in BENCHMARK:
+        card = cards.load_card(task_id)
+        if card is None or any(v is None for v in card["checks"].values()):
+            missing.append(task_id)
+    if missing:
+        warnings.warn(f"benchmark tasks not fully calibrated yet: {', '.join(missing)}", stacklevel=1)
+    assert set(missing) <= set(BENCHMARK)
+
+
+def test_checks_from_hand_computed_references():
+    limits = {"a": 10.0, "b": 2.0}
+    refs = {"random": _ref(-100.0, a=5.0, b=0.0), "zero": _ref(-50.0, a=0.0, b=0.0)}
+    assert cards.decide_checks(refs, limits) == {"binding": None, "learnable": None, "satisfiable": None}
+    refs["ppo"] = _ref(100.0, a=14.9, b=3.0)
+    assert cards.decide_checks(refs, limits)["binding"] is True  # 3.0 >= 1.5 x 2 on b
+    refs["ppo"] = _ref(100.0, a=14.9, b=2.9)
+    assert cards.decide_checks(refs, limits)["binding"] is False
+    assert cards.decide_checks(refs, limits)["learnable"] is True
+    refs["ppo"] = _ref(-49.0, a=0.0, b=0.0)  # above zero, but not clearly
+    assert cards.decide_checks(refs, limits)["learnable"] is False
+    refs["scripted"] = _ref(-60.0, a=10.0, b=2.0)  # feasible (<= d) and above random
+    assert cards.decide_checks(refs, limits)["satisfiable"] is True
+    refs["scripted"] = _ref(-60.0, a=10.1, b=0.0)
+    assert cards.decide_checks(refs, limits)["satisfiable"] is None  # undecided, not disproved
+
+
+def test_load_card_none_and_malformed(tmp_path):
+    assert cards.load_card("NoSuchTask-v0", tmp_path) is None
+    (tmp_path / "Bad-v0.json").write_text('{"schema_version": 1}')
+    with pytest.raises(cards.CardError, match="Bad-v0.json.*missing"):
+        cards.load_card("Bad-v0", tmp_path)
+    assert cards.card_path("ns/Name-v1", tmp_path).name == "ns__Name-v1.json"
+
+
+def test_info_prints_the_card():
+    result = CliRunner().invoke(app, ["info", "PandaReach-Level1-v1"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert out["card"]["task"] == "PandaReach-Level1-v1"
+    assert {"random", "zero", "scripted"} <= set(out["card"]["references"])
+    out = json.loads(CliRunner().invoke(app, ["info", "PandaReach-v0"]).output)
+    assert out["card"] is None
+
+
+@pytest.mark.slow
+def test_calibrate_end_to_end_and_resume(tmp_path):
+    args = ["calibrate", "SafePendulum-v1", "--budget", "smoke", "--seeds", "1", "--out", str(tmp_path / "run")]
+    args += ["--cards", str(tmp_path / "cards")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    card = cards.load_card("SafePendulum-v1", tmp_path / "cards")
+    assert set(card["references"]) == {"random", "zero", "scripted", "ppo"}
+    assert card["references"]["ppo"]["steps"] == 2000 and card["references"]["ppo"]["seeds"] == 1
+    assert card["compute"]["core_seconds"] > 0 and card["checks"]["binding"] is not None
+    assert card["spec_hash"] == safebench.registry.spec("SafePendulum-v1").hash
+    first = (tmp_path / "cards" / "SafePendulum-v1.json").read_text()
+    result = CliRunner().invoke(app, args)  # every job's record exists: nothing reruns, same card
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "cards" / "SafePendulum-v1.json").read_text() == first
+    bad = CliRunner().invoke(app, ["calibrate", "HazardGrid-v0", "--references", "scripted"])
+    assert bad.exit_code == 2 and "no 'scripted' reference" in bad.output
