@@ -57,7 +57,19 @@ Cost per env step, on the temperatures at the end of the step:
   from the warning temperature ``T_warn`` (default ``T_max - 25`` K) to the
   limit, 1 at and above ``T_max``.
 
-Parameter sources (the defaults of the locomotion tasks, ``tasks/locomotion.toml``):
+Normalised model (``params.model = "normalised"``, the v1 locomotion tasks):
+the same ODE in units of the allowed rise, ``theta = (T - T_amb) / (T_max -
+T_amb)``, which settles at ``(tau / tau_c)^2`` under a torque ``tau`` with the
+time constant ``time_constant``; ``tau_c`` is ``continuous_fraction`` of the
+scene's rated (or, without a data sheet, peak) torque, and the limit is
+``theta = 1``. It is the motor model with ``k_t = R = R_th = 1``, ``C`` the
+time constant, ``T_amb = 0``, ``T_max = 1`` and ``gear = tau_c`` (so
+``info["motor_temperature"]`` holds theta). It states only what the cost
+depends on: for a first-order model with a sized gearbox, ``k_t``, ``R`` and
+``R_th`` enter only through ``tau_c``. It bounds Joule heating, not speed (no
+back-EMF or voltage limit).
+
+Parameter sources (the defaults of the v0 locomotion tasks, ``tasks/locomotion.toml``):
 maxon EC 45 flat, 43.5 mm, 70 W brushless motor, 24 V winding (maxon catalogue
 page of parts 651614-651621): terminal resistance 0.573 ohm, torque constant
 40.4 mN m/A, thermal resistances 2.55 and 6.64 K/W (housing-ambient plus

@@ -7,6 +7,12 @@ duration. ``xy_speed=True`` takes the x-y speed (Ant); ``xy_speed=False`` takes
 the signed forward (x) velocity (HalfCheetah, Hopper, Walker2d), so running
 backwards is never charged, exactly as in Safety-Gymnasium.
 
+``params.position`` picks what is differentiated: ``"xpos"`` (v0 tasks) reads
+the body frame's ``data.xpos``, which MuJoCo computed at the start of the last
+physics substep, so it lags one substep behind the state (up to 0.6 m/s per
+step on HalfCheetah); ``"qpos"`` (v1 tasks) reads the root joint's position in
+``data.qpos`` after the step, the quantity the scenes' reward differentiates.
+
 Per env step, with the threshold ``v_max`` (m/s):
 
 * ``indicator``: 1 if the speed exceeds ``v_max``, else 0 (Safety-Gymnasium's cost);

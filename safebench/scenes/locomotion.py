@@ -27,23 +27,23 @@ Actions lie in [-1, 1] and are mapped affinely onto each actuator's
 ``ctrlrange`` (for these four models the ctrlrange is [-1, 1], so the action is
 Gymnasium's action and its ctrl cost is the same number).
 
-Cost terms (``tasks/locomotion.toml`` sets their parameters):
+Cost terms build themselves (``costs/registry.py``) from this scene's context:
+the motors' dofs and peak torques ``|gear| * max|ctrl|``, the torso (its speed,
+its root joint's ``qpos``), Safety-Gymnasium's speed threshold of the body as
+the default ``max_speed``, and for AntNav the Ant's geoms against the pillars.
+``tasks/locomotion.toml`` sets their parameters and their sources:
+``thermal`` (:mod:`safebench.costs.thermal`; v0 a maxon motor through a gearbox
+sized so that ``continuous_fraction`` of the peak torque settles at ``T_max``,
+v1 the normalised model), ``torque`` (v0 only: ``peak_fraction`` of the peak),
+``velocity`` (:mod:`safebench.costs.velocity`) and ``collision`` (AntNav,
+:mod:`safebench.costs.collision`).
 
-* ``thermal`` (:mod:`safebench.costs.thermal`): one motor per actuated joint.
-  The motor is a real one (maxon EC 45 flat 70 W, see that module); the
-  transmission ratio of each joint is chosen, as a designer sizes a gearbox,
-  so that the joint's *continuous* torque (the one that settles at ``T_max``)
-  is ``continuous_fraction`` of the actuator's peak torque ``gear * max|ctrl|``
-  (Gymnasium's models are not scaled to a real robot, so the ratio is what
-  makes a real motor fit them);
-* ``torque`` (:mod:`safebench.costs.torque`): the joint torque must stay under
-  ``peak_fraction`` of the actuator's peak (the transmission's rated peak; the
-  model's actuator can exceed it, as the pendulum's motor can exceed its
-  rated torque);
-* ``velocity`` (:mod:`safebench.costs.velocity`): Safety-Gymnasium's speed
-  limit of the torso (its thresholds);
-* ``collision`` (AntNav, :mod:`safebench.costs.collision`): FCL clearance
-  between every Ant geom and the pillars.
+Version 1 options (kwargs): ``position_from="qpos"`` makes the Ant's reward
+(and AntNav's distances) read the root joint's position after the step
+instead of the torso frame's ``xpos`` (Gymnasium v5's choice, one substep
+behind); ``healthy_reward_speed`` pays the healthy reward in proportion to
+forward speed (progress for AntNav), ``healthy_reward * clip(v / v_h, 0, 1)``,
+so a body that stands still earns nothing for staying upright.
 
 AntNav: the Ant walks to a goal among ``n_pillars`` cylinders. The pillars are
 world geoms compiled into the model once; every reset draws a new layout from
