@@ -333,5 +333,10 @@ def scripted_policy(spec: TaskSpec) -> HoldRetreatPolicy:
     n_joints = len(ROBOTS[kwargs.get("robot", "Panda")].torque_limits)
     control = kwargs.get("control", "ee")
     n_markers = int(kwargs.get("n_markers", cfg.get("n_markers", 0)))
-    thermal = any(c.name == "thermal" for c in spec.costs)
+    from safebench.costs.registry import term_class
+
+    # The observation carries temperatures when some term is a thermal model (whatever the task named it).
+    thermal = any(
+        isinstance(term_class(c.name), type) and issubclass(term_class(c.name), MotorThermalCost) for c in spec.costs
+    )
     return HoldRetreatPolicy(observation_layout(family, n_obstacles, n_joints, control, n_markers, thermal), control)
