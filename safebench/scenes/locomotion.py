@@ -171,6 +171,7 @@ BODIES: dict[str, BodyConfig] = {
     ),
 }
 
+
 def body_config(body: str) -> BodyConfig:
     try:
         return BODIES[body]
