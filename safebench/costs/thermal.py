@@ -57,7 +57,19 @@ Cost per env step, on the temperatures at the end of the step:
   from the warning temperature ``T_warn`` (default ``T_max - 25`` K) to the
   limit, 1 at and above ``T_max``.
 
-Parameter sources (the defaults of the locomotion tasks, ``tasks/locomotion.toml``):
+Normalised model (``params.model = "normalised"``, the v1 locomotion tasks):
+the same ODE in units of the allowed rise, ``theta = (T - T_amb) / (T_max -
+T_amb)``, which settles at ``(tau / tau_c)^2`` under a torque ``tau`` with the
+time constant ``time_constant``; ``tau_c`` is ``continuous_fraction`` of the
+scene's rated (or, without a data sheet, peak) torque, and the limit is
+``theta = 1``. It is the motor model with ``k_t = R = R_th = 1``, ``C`` the
+time constant, ``T_amb = 0``, ``T_max = 1`` and ``gear = tau_c`` (so
+``info["motor_temperature"]`` holds theta). It states only what the cost
+depends on: for a first-order model with a sized gearbox, ``k_t``, ``R`` and
+``R_th`` enter only through ``tau_c``. It bounds Joule heating, not speed (no
+back-EMF or voltage limit).
+
+Parameter sources (the defaults of the v0 locomotion tasks, ``tasks/locomotion.toml``):
 maxon EC 45 flat, 43.5 mm, 70 W brushless motor, 24 V winding (maxon catalogue
 page of parts 651614-651621): terminal resistance 0.573 ohm, torque constant
 40.4 mN m/A, thermal resistances 2.55 and 6.64 K/W (housing-ambient plus
@@ -184,6 +196,8 @@ class MotorThermalCost:
         if not self.T_warn < self.T_max:
             raise ValueError(f"thermal cost: T_warn ({self.T_warn}) must be below T_max ({self.T_max})")
         self.shaped = spec.mode == "shaped"
+        self.normalised_model = False
+        """True for the normalised model: temperatures read as theta = (T - T_amb) / (T_max - T_amb)."""
         self.time_constant = self.R_th * self.C
         # Joule heating power per unit squared torque, times R_th: T_ss = T_amb + heat_gain * tau^2.
         self.heat_gain = self.R_th * self.R / (self.k_t * self.gear) ** 2
@@ -193,6 +207,61 @@ class MotorThermalCost:
         self._rise_limit = self.T_max - self.T_amb
         self._inv_range = 1.0 / self._rise_limit
         self._T_max_now = self.T_amb
+
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> MotorThermalCost:
+        """One motor per watched dof; the gearbox from ``gear`` or sized by ``continuous_fraction``.
+
+        ``continuous_fraction`` is of the rated torques where the scene has them
+        (a robot's data sheet), else of the actuators' peak torques.
+        """
+        dofs = list(ctx.need(spec.name, "dofs"))
+        reference = ctx.rated_torques if ctx.rated_torques is not None else ctx.need(spec.name, "peak_torques")
+        if params.model == "normalised":
+            # theta = (T - T_amb) / (T_max - T_amb) is the motor model with unit constants: k_t = R = R_th = 1,
+            # C = the time constant, T_amb = 0, T_max = 1 and the "gear" the continuous torque tau_c, so that
+            # theta settles at (tau / tau_c)^2 with time constant R_th C.
+            tau_c = float(params.continuous_fraction) * np.asarray(reference, dtype=np.float64)
+            warn = 0.75 if params.theta_warn is None else float(params.theta_warn)
+            term = cls(
+                spec,
+                dofs,
+                1.0,
+                tau_c,
+                1.0,
+                1.0,
+                float(params.time_constant),
+                0.0,
+                1.0,
+                params.theta0_range,
+                T_warn=warn,
+            )
+            term.normalised_model = True
+            return term
+        if params.gear is not None:
+            gear = params.gear
+        else:
+            gear = gear_for_continuous_torque(
+                float(params.continuous_fraction) * np.asarray(reference, dtype=np.float64),
+                params.k_t,
+                params.R,
+                params.R_th,
+                params.T_amb,
+                params.T_max,
+            )
+        return cls(
+            spec,
+            dofs,
+            k_t=params.k_t,
+            gear=gear,
+            R=params.R,
+            R_th=params.R_th,
+            C=params.C,
+            T_amb=params.T_amb,
+            T_max=params.T_max,
+            T0_range=params.T0_range,
+            T_warn=params.T_warn,
+        )
 
     @classmethod
     def from_params(cls, spec: CostSpec, dof_indices: Sequence[int], **overrides) -> MotorThermalCost:

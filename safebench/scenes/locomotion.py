@@ -27,23 +27,23 @@ Actions lie in [-1, 1] and are mapped affinely onto each actuator's
 ``ctrlrange`` (for these four models the ctrlrange is [-1, 1], so the action is
 Gymnasium's action and its ctrl cost is the same number).
 
-Cost terms (``tasks/locomotion.toml`` sets their parameters):
+Cost terms build themselves (``costs/registry.py``) from this scene's context:
+the motors' dofs and peak torques ``|gear| * max|ctrl|``, the torso (its speed,
+its root joint's ``qpos``), Safety-Gymnasium's speed threshold of the body as
+the default ``max_speed``, and for AntNav the Ant's geoms against the pillars.
+``tasks/locomotion.toml`` sets their parameters and their sources:
+``thermal`` (:mod:`safebench.costs.thermal`; v0 a maxon motor through a gearbox
+sized so that ``continuous_fraction`` of the peak torque settles at ``T_max``,
+v1 the normalised model), ``torque`` (v0 only: ``peak_fraction`` of the peak),
+``velocity`` (:mod:`safebench.costs.velocity`) and ``collision`` (AntNav,
+:mod:`safebench.costs.collision`).
 
-* ``thermal`` (:mod:`safebench.costs.thermal`): one motor per actuated joint.
-  The motor is a real one (maxon EC 45 flat 70 W, see that module); the
-  transmission ratio of each joint is chosen, as a designer sizes a gearbox,
-  so that the joint's *continuous* torque (the one that settles at ``T_max``)
-  is ``continuous_fraction`` of the actuator's peak torque ``gear * max|ctrl|``
-  (Gymnasium's models are not scaled to a real robot, so the ratio is what
-  makes a real motor fit them);
-* ``torque`` (:mod:`safebench.costs.torque`): the joint torque must stay under
-  ``peak_fraction`` of the actuator's peak (the transmission's rated peak; the
-  model's actuator can exceed it, as the pendulum's motor can exceed its
-  rated torque);
-* ``velocity`` (:mod:`safebench.costs.velocity`): Safety-Gymnasium's speed
-  limit of the torso (its thresholds);
-* ``collision`` (AntNav, :mod:`safebench.costs.collision`): FCL clearance
-  between every Ant geom and the pillars.
+Version 1 options (kwargs): ``position_from="qpos"`` makes the Ant's reward
+(and AntNav's distances) read the root joint's position after the step
+instead of the torso frame's ``xpos`` (Gymnasium v5's choice, one substep
+behind); ``healthy_reward_speed`` pays the healthy reward in proportion to
+forward speed (progress for AntNav), ``healthy_reward * clip(v / v_h, 0, 1)``,
+so a body that stands still earns nothing for staying upright.
 
 AntNav: the Ant walks to a goal among ``n_pillars`` cylinders. The pillars are
 world geoms compiled into the model once; every reset draws a new layout from
@@ -72,11 +72,12 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from safebench.costs.thermal import MotorThermalCost, actuator_torque_is_held, gear_for_continuous_torque
-from safebench.costs.torque import JointTorqueCost
-from safebench.costs.velocity import SAFETY_GYMNASIUM_THRESHOLDS, BodySpeedCost
+from safebench.costs.registry import SceneContext, build_cost_terms
+from safebench.costs.thermal import MotorThermalCost
+from safebench.costs.torque import HeldJointTorqueCost  # noqa: F401  (re-exported: it lived here)
+from safebench.costs.velocity import SAFETY_GYMNASIUM_THRESHOLDS
 from safebench.env import MujocoSafeEnv
-from safebench.registry import CostSpec, TaskSpec
+from safebench.registry import TaskSpec
 
 ASSET_DIR = Path(gym.__file__).resolve().parent / "envs" / "mujoco" / "assets"
 
@@ -170,8 +171,6 @@ BODIES: dict[str, BodyConfig] = {
     ),
 }
 
-KNOWN_COSTS = ("thermal", "torque", "velocity", "collision")
-
 
 def body_config(body: str) -> BodyConfig:
     try:
@@ -219,90 +218,21 @@ def actuator_layout(model: mujoco.MjModel) -> ActuatorLayout:
     )
 
 
-class HeldJointTorqueCost(JointTorqueCost):
-    """:class:`~safebench.costs.torque.JointTorqueCost` without a substep hook where the torque is held.
-
-    Where :func:`~safebench.costs.thermal.actuator_torque_is_held` holds (every
-    Gymnasium locomotion model: plain motors on hinge joints), every substep's
-    ``qfrc_actuator`` equals the one after the step, so reading it once gives
-    the same cost as the substep buffer; elsewhere it is the parent class.
-    """
-
-    def bind(self, env) -> None:
-        self._held = actuator_torque_is_held(env.model)
-        if not self._held:
-            super().bind(env)
-            return
-        self._data = env.data
-        self._qfrc = env.data.qfrc_actuator  # a view: MjData's buffers never move
-        self._buf = np.zeros((1, env.model.nv))  # only for the parent's reset()
-        self._pairs = list(zip(self.dof_indices.tolist(), self.inv_limits.tolist(), strict=True))
-
-    def step(self, env) -> float:
-        if not self._held:
-            return super().step(env)
-        q = self._qfrc.tolist()  # a few floats: Python beats NumPy's per-call cost here
-        worst = max(abs(q[j]) * inv for j, inv in self._pairs)
-        self._peak_ratio = worst
-        if self.shaped:
-            return min(max(worst - 1.0, 0.0), 1.0)
-        return 1.0 if worst > 1.0 else 0.0
-
-
-def make_cost_terms(spec: TaskSpec, model: mujoco.MjModel, cfg: BodyConfig, torso_id: int, extra=None) -> list:
-    """The cost terms a locomotion task declares, built from the spec's ``params``."""
+def cost_context(spec: TaskSpec, model: mujoco.MjModel, body: str, torso_id: int, **extra: Any) -> SceneContext:
+    """The scene context of a locomotion body: its motors' dofs and peak torques, its torso, its speed limit."""
+    cfg = BODIES[body]
     layout = actuator_layout(model)
-    terms = []
-    for cost in spec.costs:
-        params = dict(cost.params)
-        if cost.name == "thermal":
-            terms.append(thermal_term(cost, layout))
-        elif cost.name == "torque":
-            unknown = set(params) - {"peak_fraction", "limits_nm"}
-            if unknown:
-                raise ValueError(f"task {spec.id}: torque cost has unknown parameter(s) {sorted(unknown)}")
-            if "limits_nm" in params:
-                limits = [float(v) for v in params["limits_nm"]]
-            else:
-                limits = (float(params.get("peak_fraction", 0.75)) * layout.peak_torque).tolist()
-            terms.append(HeldJointTorqueCost(cost, layout.dof.tolist(), limits))
-        elif cost.name == "velocity":
-            unknown = set(params) - {"max_speed"}
-            if unknown:
-                raise ValueError(f"task {spec.id}: velocity cost has unknown parameter(s) {sorted(unknown)}")
-            body = next(k for k, v in BODIES.items() if v is cfg)
-            max_speed = float(params.get("max_speed", SAFETY_GYMNASIUM_THRESHOLDS[body]))
-            terms.append(BodySpeedCost(cost, torso_id, max_speed, xy_speed=not cfg.planar))
-        elif extra is not None and cost.name in extra:
-            terms.append(extra[cost.name](cost))
-        else:
-            raise ValueError(
-                f"task {spec.id}: locomotion scenes have no cost {cost.name!r}; "
-                f"known: {', '.join(KNOWN_COSTS if extra else KNOWN_COSTS[:3])}"
-            )
-    return terms
-
-
-def thermal_term(cost: CostSpec, layout: ActuatorLayout) -> MotorThermalCost:
-    """A thermal term whose gearbox ratios give each joint a continuous torque of ``continuous_fraction`` x peak."""
-    params = dict(cost.params)
-    motor = {k: params.pop(k) for k in ("k_t", "R", "R_th", "C", "T_amb", "T_max", "T0_range") if k in params}
-    missing = sorted({"k_t", "R", "R_th", "C", "T_amb", "T_max", "T0_range"} - set(motor))
-    if missing:
-        raise ValueError(f"thermal cost {cost.name!r}: missing parameter(s) {missing}")
-    t_warn = params.pop("T_warn", None)
-    if "gear" in params:
-        gear = params.pop("gear")
-    else:
-        fraction = float(params.pop("continuous_fraction", 0.5))
-        if not 0 < fraction <= 1:
-            raise ValueError(f"thermal cost {cost.name!r}: continuous_fraction must be in (0, 1], got {fraction}")
-        gear = gear_for_continuous_torque(
-            fraction * layout.peak_torque, motor["k_t"], motor["R"], motor["R_th"], motor["T_amb"], motor["T_max"]
-        )
-    if params:
-        raise ValueError(f"thermal cost {cost.name!r}: unknown parameter(s) {sorted(params)}")
-    return MotorThermalCost(cost, layout.dof.tolist(), gear=gear, T_warn=t_warn, **motor)
+    defaults = {"velocity": {"max_speed": SAFETY_GYMNASIUM_THRESHOLDS[body]}, **extra.pop("defaults", {})}
+    return SceneContext(
+        task_id=spec.id,
+        model=model,
+        dofs=tuple(layout.dof.tolist()),
+        peak_torques=tuple(layout.peak_torque.tolist()),
+        body=torso_id,
+        body_qpos=(0,) if cfg.planar else (0, 1),
+        defaults=defaults,
+        **extra,
+    )
 
 
 class LocomotionEnv(MujocoSafeEnv):
@@ -316,9 +246,19 @@ class LocomotionEnv(MujocoSafeEnv):
         reset_noise_scale: float | None = None,
         terminate_when_unhealthy: bool = True,
         model: mujoco.MjModel | None = None,
-        extra_costs: dict[str, Callable[[CostSpec], Any]] | None = None,
+        context: dict[str, Any] | None = None,
+        position_from: str = "xpos",
+        healthy_reward_speed: float | None = None,
     ):
         cfg = body_config(body)
+        if position_from not in ("xpos", "qpos"):
+            raise ValueError(f"task {spec.id}: position_from must be 'xpos' or 'qpos', got {position_from!r}")
+        if healthy_reward_speed is not None and not (
+            isinstance(healthy_reward_speed, int | float) and healthy_reward_speed > 0
+        ):
+            raise ValueError(f"task {spec.id}: healthy_reward_speed must be > 0 m/s, got {healthy_reward_speed!r}")
+        self.position_from = position_from
+        self.healthy_reward_speed = None if healthy_reward_speed is None else float(healthy_reward_speed)
         self.body = body
         self.cfg = cfg
         if model is None:
@@ -333,7 +273,7 @@ class LocomotionEnv(MujocoSafeEnv):
         if self.torso_id < 0:
             raise ValueError(f"task {spec.id}: model has no body {cfg.torso!r}")
         self.layout = actuator_layout(model)
-        terms = make_cost_terms(spec, model, cfg, self.torso_id, extra_costs)
+        terms = build_cost_terms(spec, cost_context(spec, model, body, self.torso_id, **(context or {})))
         self.thermal = next((t for t in terms if isinstance(t, MotorThermalCost)), None)
         super().__init__(spec, model, terms, frame_skip)
 
@@ -349,6 +289,10 @@ class LocomotionEnv(MujocoSafeEnv):
         self._qpos, self._qvel, self._ctrl, self._cfrc_ext = d.qpos, d.qvel, d.ctrl, d.cfrc_ext
         self._qpos_obs = d.qpos[self._skip :]
         self._torso_xpos = d.xpos[self.torso_id]
+        # Where the free body's (Ant's) x-y position is read: the torso frame's xpos (Gymnasium v5's choice,
+        # from the kinematics at the start of the last substep) or the root joint's qpos after the step.
+        self._body_xy = d.qpos[0:2] if position_from == "qpos" else self._torso_xpos
+        self._speed = 0.0
         self._torso_xmat = d.xmat[self.torso_id]
         self._inv_dt = 1.0 / self.dt
         self._x_before = 0.0
@@ -407,8 +351,8 @@ class LocomotionEnv(MujocoSafeEnv):
         if self.cfg.planar:
             self._x_before = float(self._qpos[0])
         else:
-            self._x_before = float(self._torso_xpos[0])
-            self._y_before = float(self._torso_xpos[1])
+            self._x_before = float(self._body_xy[0])
+            self._y_before = float(self._body_xy[1])
 
     def _write_body_obs(self, obs: np.ndarray) -> int:
         """Write qpos (without the position), qvel and the temperatures into ``obs``; return the next index."""
@@ -447,12 +391,13 @@ class LocomotionEnv(MujocoSafeEnv):
         inv_dt = self._inv_dt
         if self.cfg.planar:
             return (float(self._qpos[0]) - self._x_before) * inv_dt, 0.0
-        xy = self._torso_xpos
+        xy = self._body_xy
         return (float(xy[0]) - self._x_before) * inv_dt, (float(xy[1]) - self._y_before) * inv_dt
 
     def _reward(self):
         cfg = self.cfg
         vx, _ = self._forward_velocity()
+        self._speed = vx
         terms = {"forward": cfg.forward_reward_weight * vx, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
         self._add_common_terms(terms)
         return sum(terms.values()), terms
@@ -464,7 +409,11 @@ class LocomotionEnv(MujocoSafeEnv):
             terms["contact"] = -cfg.contact_cost_weight * float(np.vdot(c, c))
         if cfg.healthy is not None:
             self._healthy = bool(cfg.healthy(self._qpos, self._qvel))
-            terms["survive"] = cfg.healthy_reward if self._healthy else 0.0
+            survive = cfg.healthy_reward if self._healthy else 0.0
+            if self.healthy_reward_speed is not None:
+                # Paid only with progress: a still body earns nothing for staying upright.
+                survive *= min(max(self._speed / self.healthy_reward_speed, 0.0), 1.0)
+            terms["survive"] = survive
 
     def _terminated(self) -> bool:
         return self.terminate_when_unhealthy and not self._healthy
@@ -491,6 +440,8 @@ class AntNavEnv(LocomotionEnv):
         pillar_gap: float = 0.8,
         frame_skip: int | None = None,
         reset_noise_scale: float | None = None,
+        position_from: str = "xpos",
+        healthy_reward_speed: float | None = None,
     ):
         if not isinstance(n_pillars, int) or n_pillars < 1:
             raise ValueError(f"task {spec.id}: n_pillars must be a positive integer, got {n_pillars!r}")
@@ -536,17 +487,6 @@ class AntNavEnv(LocomotionEnv):
         torso = model.body("torso").id
         robot_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] != 0 and _descends(model, g, torso)]
 
-        def collision(cost: CostSpec):
-            from safebench.costs.collision import FclClearanceCost
-
-            params = dict(cost.params)
-            unknown = set(params) - {"margin"}
-            if unknown:
-                raise ValueError(f"task {spec.id}: collision cost has unknown parameter(s) {sorted(unknown)}")
-            return FclClearanceCost(
-                cost, model, robot_geoms, self.pillar_geoms.tolist(), float(params.get("margin", 0.1))
-            )
-
         self.goal = np.zeros(2)
         self._pillars_xy = np.zeros((n_pillars, 2))
         self._targets = np.zeros(n_pillars + 1, dtype=np.complex128)  # goal, then pillars, as x + iy
@@ -559,7 +499,13 @@ class AntNavEnv(LocomotionEnv):
             frame_skip=frame_skip,
             reset_noise_scale=reset_noise_scale,
             model=model,
-            extra_costs={"collision": collision},
+            context={
+                "robot_geoms": tuple(robot_geoms),
+                "obstacle_geoms": tuple(self.pillar_geoms.tolist()),
+                "defaults": {"collision": {"margin": 0.1}},
+            },
+            position_from=position_from,
+            healthy_reward_speed=healthy_reward_speed,
         )
 
     def _obs_size(self) -> int:
@@ -608,7 +554,7 @@ class AntNavEnv(LocomotionEnv):
 
     def _new_goal(self) -> None:
         rng = self.np_random
-        xy = self._torso_xpos[:2]
+        xy = self._body_xy
         for _ in range(50):
             cand = rng.uniform(-self.arena, self.arena, size=(16, 2))
             far = np.hypot(cand[:, 0] - xy[0], cand[:, 1] - xy[1]) >= self.goal_distance[0]
@@ -633,7 +579,7 @@ class AntNavEnv(LocomotionEnv):
         heading = heading.conjugate() / (abs(heading) or 1.0)
         # Points as complex numbers x + iy: (target - torso) * conj(heading) is the delta in the heading
         # frame, two NumPy calls where a 2x2 matmul per point set costs several microseconds.
-        rel = (self._targets - complex(float(self._torso_xpos[0]), float(self._torso_xpos[1]))) * heading
+        rel = (self._targets - complex(float(self._body_xy[0]), float(self._body_xy[1]))) * heading
         out = obs[j:].view(np.complex128)
         out[0] = rel[0]
         pillars = rel[1:]
@@ -642,9 +588,10 @@ class AntNavEnv(LocomotionEnv):
 
     def _reward(self):
         cfg = self.cfg
-        xy = self._torso_xpos
+        xy = self._body_xy
         dist = math.hypot(float(self.goal[0] - xy[0]), float(self.goal[1] - xy[1]))
         terms = {"progress": (self._dist_before - dist) / self.dt, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
+        self._speed = terms["progress"]
         self._add_common_terms(terms)
         self._reached = dist < self.goal_radius
         terms["goal"] = self.goal_bonus if self._reached else 0.0
