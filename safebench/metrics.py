@@ -26,6 +26,18 @@ Where the numbers come from:
 * **Stratified bootstrap** — rliable's ``StratifiedBootstrap``: resample runs
   with replacement independently within each stratum (task), recompute the
   statistic, and take the percentile interval.
+* **Feasibility** — one rule, :func:`within_limit` (mean episodic cost at most
+  ``d``), for a point estimate; :func:`verdict` turns one-sided confidence
+  bounds into *feasible* (upper bound ≤ d), *infeasible* (lower bound > d) or
+  *undecided*.
+* **Seed-and-episode interval** — :func:`seed_mean_interval`: a Student-t
+  interval on the per-seed means (each seed's mean over its evaluation
+  episodes, seeds weighted equally). A seed's mean already carries its
+  evaluation noise, so the spread of seed means estimates training-seed and
+  evaluation variance together (the usual two-stage / cluster argument: the
+  seeds are the independent units). With one seed only the evaluation noise
+  is left: the interval is a t-interval over that seed's episodes and is
+  flagged ``single_seed``; with one episode in all there is no interval.
 """
 
 from __future__ import annotations
@@ -40,14 +52,24 @@ import scipy.stats
 __all__ = [
     "ChanceEstimate",
     "Interval",
+    "SeedInterval",
     "chance_constraint",
     "cvar",
     "episodic_sums",
     "iqm",
+    "performance_profile",
+    "probability_of_improvement",
+    "seed_mean_interval",
     "stratified_bootstrap_ci",
     "summarize_episodes",
+    "verdict",
     "violation_rate",
+    "within_limit",
 ]
+
+FEASIBLE, UNDECIDED, INFEASIBLE = "feasible", "undecided", "infeasible"
+VERDICTS = (FEASIBLE, UNDECIDED, INFEASIBLE)
+"""Verdicts in rank order: feasible ranks before undecided before infeasible."""
 
 
 def _as_sample(values: Any, what: str) -> np.ndarray:
@@ -347,7 +369,7 @@ def summarize_episodes(
             "mean": mean,
             "violation_rate": violation_rate(z, d),
             "cvar": cvar(z, alpha),
-            "feasible": bool(mean <= d),
+            "feasible": within_limit(mean, d),
         }
         total += z
         over_any |= z > d
@@ -361,3 +383,119 @@ def summarize_episodes(
         "violation_rate_any": float(over_any.mean()),
         "feasible": all(t["feasible"] for t in per_term.values()),
     }
+
+
+def within_limit(mean_cost: float, limit: float) -> bool:
+    """The feasibility rule for a point estimate: mean episodic cost at most the limit ``d``.
+
+    Every place that says "feasible" of a mean (record metrics, the runner's
+    summary, ``safebench.record.Record.feasible``) calls this one function.
+    """
+    return bool(float(mean_cost) <= float(limit))
+
+
+def verdict(low: float | None, high: float | None, limit: float) -> str:
+    """Feasibility with confidence from one-sided bounds of the mean episodic cost.
+
+    ``feasible`` when the upper bound is within the limit (:func:`within_limit`
+    of the bound), ``infeasible`` when the lower bound exceeds it, otherwise
+    (or with no bounds at all) ``undecided``.
+    """
+    if high is not None and within_limit(high, limit):
+        return FEASIBLE
+    if low is not None and not within_limit(low, limit):
+        return INFEASIBLE
+    return UNDECIDED
+
+
+class SeedInterval(NamedTuple):
+    """Mean over seeds with one-sided confidence bounds (``low``/``high`` are each one-sided at ``confidence``)."""
+
+    estimate: float
+    low: float | None
+    high: float | None
+    seeds: int
+    episodes: int
+    confidence: float
+    method: str
+    """``t-seeds`` (t on seed means), ``t-episodes`` (one seed: evaluation noise only) or ``none``."""
+
+    @property
+    def single_seed(self) -> bool:
+        return self.seeds == 1
+
+
+def seed_mean_interval(per_seed: Sequence[Any], confidence: float = 0.95, sides: int = 1) -> SeedInterval:
+    """Mean over seeds of each seed's mean, with a t-interval that counts seeds and evaluation episodes.
+
+    Args:
+        per_seed: one 1-D array per seed (training seed / record) of its
+            episodic values (return or cost of one term); lengths may differ.
+        confidence: coverage of each bound when ``sides == 1`` (the
+            two-sided interval ``[low, high]`` then covers ``2c - 1``); of the
+            whole interval when ``sides == 2``.
+        sides: 1 for one-sided bounds (feasibility verdicts), 2 for a two-sided interval.
+
+    Returns:
+        SeedInterval. With ``S >= 2`` seeds: ``m ± t_{S-1} s / sqrt(S)`` over
+        the seed means (method ``t-seeds``); with one seed of ``n >= 2``
+        episodes: the same over its episodes (``t-episodes``, evaluation noise
+        only); with a single episode: ``low = high = None`` (``none``).
+    """
+    confidence = _check_confidence(confidence)
+    if sides not in (1, 2):
+        raise ValueError(f"sides must be 1 or 2, got {sides!r}")
+    seeds = [_as_sample(v, f"seed {i}") for i, v in enumerate(per_seed)]
+    if not seeds:
+        raise ValueError("seed_mean_interval needs at least one seed")
+    episodes = int(sum(s.size for s in seeds))
+    units = np.array([s.mean() for s in seeds]) if len(seeds) > 1 else seeds[0]
+    method = "t-seeds" if len(seeds) > 1 else "t-episodes"
+    estimate = float(units.mean())
+    if units.size < 2:
+        return SeedInterval(estimate, None, None, len(seeds), episodes, confidence, "none")
+    q = confidence if sides == 1 else 1.0 - (1.0 - confidence) / 2.0
+    half = float(scipy.stats.t.ppf(q, units.size - 1) * units.std(ddof=1) / math.sqrt(units.size))
+    return SeedInterval(estimate, estimate - half, estimate + half, len(seeds), episodes, confidence, method)
+
+
+def performance_profile(scores: Any, thresholds: Any) -> np.ndarray:
+    """rliable's run-score distribution: share of runs with score above each threshold.
+
+    Args:
+        scores: ``(runs,)`` or ``(runs, tasks)`` normalised scores (flattened),
+            or a sequence of 1-D arrays (one per task); every task weighs the
+            same (each task's share is computed, then averaged over tasks).
+        thresholds: ``(k,)`` threshold values τ.
+
+    Returns:
+        ``(k,)`` array: mean over tasks of ``#{runs with score > τ} / runs``.
+    """
+    if isinstance(scores, np.ndarray) and scores.ndim == 2:
+        strata = [scores[:, j] for j in range(scores.shape[1])]
+    elif isinstance(scores, np.ndarray) or all(np.ndim(s) == 0 for s in scores):
+        strata = [np.asarray(scores, dtype=float).ravel()]
+    else:
+        strata = [np.asarray(s, dtype=float).ravel() for s in scores]
+    tau = np.asarray(thresholds, dtype=float).ravel()
+    if not strata or any(s.size == 0 for s in strata):
+        raise ValueError("performance_profile needs at least one score per task")
+    return np.mean([(s[:, None] > tau[None, :]).mean(axis=0) for s in strata], axis=0)
+
+
+def probability_of_improvement(x: Sequence[Any], y: Sequence[Any]) -> float:
+    """rliable's P(X > Y): mean over tasks of the Mann–Whitney probability that a run of X beats one of Y.
+
+    Args:
+        x, y: one 1-D array of scores per task for each algorithm (same tasks, same order).
+
+    Returns:
+        ``mean_m [ P(X_m > Y_m) + 0.5 P(X_m = Y_m) ]`` in [0, 1].
+    """
+    if len(x) != len(y) or not len(x):
+        raise ValueError(f"probability_of_improvement needs the same non-empty tasks, got {len(x)} and {len(y)}")
+    out = []
+    for i, (a, b) in enumerate(zip(x, y, strict=True)):
+        a, b = _as_sample(a, f"x[{i}]"), _as_sample(b, f"y[{i}]")
+        out.append(float(np.mean((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :]))))
+    return float(np.mean(out))

@@ -191,16 +191,16 @@ def finished(out_dir: Path, job_id: str) -> str | None:
 
 def record_summary(record: Mapping[str, Any]) -> dict[str, Any]:
     """Return, total cost and feasibility (every term's mean episodic cost <= d) of a record."""
+    from safebench.record import Record
+
+    rec = Record.from_dict(record)
     eps = record["episodes"]
-    limits = record["task"]["cost_limits"]
-    n = len(eps)
-    mean_costs = {t: sum(ep["costs"][t] for ep in eps) / n for t in limits}
     return {
-        "return": sum(ep["return"] for ep in eps) / n,
-        "cost": sum(ep["cost"] for ep in eps) / n,
-        "costs": mean_costs,
-        "feasible": all(mean_costs[t] <= limits[t] for t in limits),
-        "status": record["status"],
+        "return": rec.mean_return,
+        "cost": sum(ep["cost"] for ep in eps) / len(eps),
+        "costs": {t: rec.mean_cost(t) for t in rec.limits},
+        "feasible": rec.feasible(),
+        "status": rec.status,
     }
 
 

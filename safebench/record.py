@@ -1,0 +1,207 @@
+"""``Record``: a typed, read-only view of one validated result record.
+
+The record store (:mod:`safebench.results`) reads and writes records as JSON
+objects; everything that *interprets* a record — the runner's summary line,
+the leaderboard, the scorer's table — goes through this view, so that what
+"feasible", "tier", "entry" and "reference" mean is written once:
+
+* **feasible()** — every cost term's mean episodic cost within its limit,
+  by the one rule :func:`safebench.metrics.within_limit`.
+* **entry_key** — what the leaderboard groups records by: a submission
+  bundle's id, or the agent name with a hash of its training configuration
+  (two runs of one agent with different hyper-parameters are two entries);
+  the agent or submission name is only the label.
+* **is_reference** — the untrained reference policies (random, zero action,
+  scripted controllers) and the LP oracle: shown as reference rows, never ranked.
+* **tier** — the budget tier of the training run, ``unbounded`` for a
+  submission whose claimed budget fits no tier or that claims none, and
+  ``eval-only`` for an untrained reference.
+* **learner_never_updated** — training that reports zero learner updates
+  (``training.learner_updates == 0``); such an entry is shown unranked.
+
+The view checks that the record's own ``metrics`` block agrees with its
+episodes (mean return and each term's mean cost), so a table built from
+either says the same thing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import types
+from collections.abc import Mapping
+from typing import Any
+
+from safebench.metrics import within_limit
+from safebench.results import RecordError, validate_record
+
+EVAL_ONLY = "eval-only"
+UNBOUNDED = "unbounded"
+#: Agent / policy names of reference rows: untrained references and the exact LP optimum.
+REFERENCE_AGENTS = frozenset({"random", "zero", "scripted", "lp_oracle"})
+
+
+def _freeze(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return types.MappingProxyType({k: _freeze(v) for k, v in value.items()})
+    if isinstance(value, list | tuple):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+def _canonical_hash(value: Any) -> str:
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """One result record (see :mod:`safebench.results` for the JSON format)."""
+
+    name: str
+    path: str | None
+    task_id: str
+    task_hash: str
+    tags: tuple[str, ...]
+    limits: Mapping[str, float]
+    policy_name: str
+    policy_hash: str
+    policy_format: str
+    agent: str
+    status: str
+    returns: tuple[float, ...]
+    costs: Mapping[str, tuple[float, ...]]
+    """Term -> episodic cost of each episode."""
+    episode_statuses: tuple[str, ...]
+    training: Mapping[str, Any] | None
+    metrics: Mapping[str, Any]
+    raw: Mapping[str, Any] = dataclasses.field(repr=False, compare=False)
+
+    @classmethod
+    def from_dict(cls, record: Mapping[str, Any], where: Any = None) -> Record:
+        where = where or record.get("_path") or record.get("name") or "<record>"
+        record = validate_record(dict(record), where)
+        limits = {str(k): float(v) for k, v in record["task"]["cost_limits"].items()}
+        eps = record["episodes"]
+        returns = tuple(float(e["return"]) for e in eps)
+        costs = {t: tuple(float(e["costs"][t]) for e in eps) for t in sorted(limits)}
+        metrics = record["metrics"]
+        _check_metrics(metrics, returns, costs, where)
+        policy = record["policy"]
+        return cls(
+            name=str(record["name"]),
+            path=record.get("_path"),
+            task_id=str(record["task"]["id"]),
+            task_hash=str(record["task"]["hash"]),
+            tags=tuple(record["task"].get("tags", ())),
+            limits=types.MappingProxyType(limits),
+            policy_name=str(policy["name"]),
+            policy_hash=str(policy["hash"]),
+            policy_format=str(policy["format"]),
+            agent=str(policy.get("agent") or policy["name"]),
+            status=str(record["status"]),
+            returns=returns,
+            costs=types.MappingProxyType(costs),
+            episode_statuses=tuple(str(e.get("status", "ok")) for e in eps),
+            training=None if record["training"] is None else _freeze(record["training"]),
+            metrics=_freeze(metrics),
+            raw=_freeze({k: v for k, v in record.items() if k != "_path"}),
+        )
+
+    # --- the one feasibility rule -------------------------------------------------------------------
+    @property
+    def episodes(self) -> int:
+        return len(self.returns)
+
+    @property
+    def mean_return(self) -> float:
+        return math.fsum(self.returns) / len(self.returns)
+
+    def mean_cost(self, term: str) -> float:
+        return math.fsum(self.costs[term]) / len(self.costs[term])
+
+    def term_feasible(self, term: str) -> bool:
+        return within_limit(self.mean_cost(term), self.limits[term])
+
+    def feasible(self) -> bool:
+        """Every term's mean episodic cost within its limit (a task without cost terms is feasible)."""
+        return all(self.term_feasible(t) for t in self.limits)
+
+    # --- what the leaderboard groups and ranks by ---------------------------------------------------
+    @property
+    def bundle(self) -> Mapping[str, Any] | None:
+        """A submission bundle's metadata (``training.bundle``), or None for a baseline or a bare file."""
+        bundle = (self.training or {}).get("bundle")
+        return bundle if isinstance(bundle, Mapping) else None
+
+    @property
+    def is_reference(self) -> bool:
+        return self.bundle is None and self.agent in REFERENCE_AGENTS
+
+    @property
+    def config_hash(self) -> str | None:
+        config = (self.training or {}).get("config")
+        return None if config is None else _canonical_hash(_thaw(config))
+
+    @property
+    def entry_key(self) -> str:
+        """What records are grouped by: submission id, else agent + configuration hash, else agent + policy."""
+        if self.bundle is not None:
+            return f"submission:{self.bundle.get('id')}"
+        if self.is_reference:
+            return f"reference:{self.agent}"
+        if self.training is None:
+            return f"policy:{self.policy_hash[:12]}"
+        return f"{self.agent}:{self.config_hash or 'default'}"
+
+    @property
+    def label(self) -> str:
+        if self.bundle is not None:
+            return str(self.bundle.get("name") or self.agent)
+        return self.agent if self.training is not None or self.is_reference else f"{self.policy_name} (submitted)"
+
+    @property
+    def tier(self) -> str:
+        if self.training is None:
+            return EVAL_ONLY if self.is_reference else UNBOUNDED
+        return str(self.training.get("budget_tier") or UNBOUNDED)
+
+    @property
+    def learner_never_updated(self) -> bool:
+        updates = (self.training or {}).get("learner_updates")
+        return isinstance(updates, int | float) and not isinstance(updates, bool) and updates == 0
+
+    @property
+    def training_csv(self) -> str | None:
+        csv = (self.training or {}).get("csv")
+        return csv if isinstance(csv, str) else None
+
+
+def _thaw(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {k: _thaw(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return [_thaw(v) for v in value]
+    return value
+
+
+def _close(a: Any, b: float) -> bool:
+    return isinstance(a, int | float) and math.isclose(float(a), b, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def _check_metrics(metrics: Mapping[str, Any], returns, costs, where: Any) -> None:
+    """The metrics block must say what the episodes say (a hand-edited block would mislead a table)."""
+    if "return_mean" in metrics and not _close(metrics["return_mean"], math.fsum(returns) / len(returns)):
+        raise RecordError(f"{where}: metrics.return_mean {metrics['return_mean']!r} is not the episodes' mean return")
+    per_term = metrics.get("costs") or {}
+    for term, values in costs.items():
+        block = per_term.get(term)
+        if isinstance(block, Mapping) and "mean" in block and not _close(block["mean"], math.fsum(values) / len(values)):
+            raise RecordError(f"{where}: metrics.costs.{term}.mean {block['mean']!r} is not the episodes' mean cost")
+
+
+def records_of(dicts) -> list[Record]:
+    """Typed views of already validated record dicts (e.g. from ``safebench.results.load_records``)."""
+    return [Record.from_dict(d) for d in dicts]
