@@ -38,6 +38,9 @@ Where the numbers come from:
   seeds are the independent units). With one seed only the evaluation noise
   is left: the interval is a t-interval over that seed's episodes and is
   flagged ``single_seed``; with one episode in all there is no interval.
+  Seeds scored on the *same* evaluation episodes share their evaluation
+  noise, which then does not average out over seeds: its variance is added
+  (``shared_episodes``).
 """
 
 from __future__ import annotations
@@ -425,7 +428,9 @@ class SeedInterval(NamedTuple):
         return self.seeds == 1
 
 
-def seed_mean_interval(per_seed: Sequence[Any], confidence: float = 0.95, sides: int = 1) -> SeedInterval:
+def seed_mean_interval(
+    per_seed: Sequence[Any], confidence: float = 0.95, sides: int = 1, shared_episodes: bool = False
+) -> SeedInterval:
     """Mean over seeds of each seed's mean, with a t-interval that counts seeds and evaluation episodes.
 
     Args:
@@ -435,12 +440,19 @@ def seed_mean_interval(per_seed: Sequence[Any], confidence: float = 0.95, sides:
             two-sided interval ``[low, high]`` then covers ``2c - 1``); of the
             whole interval when ``sides == 2``.
         sides: 1 for one-sided bounds (feasibility verdicts), 2 for a two-sided interval.
+        shared_episodes: the seeds were evaluated on the same episode seeds
+            (common random numbers). Their evaluation noise is then common to
+            every seed and does not average out over seeds, so its variance
+            ``s_w² / n`` (pooled within-seed variance over the episodes per
+            seed) is added to the between-seed term ``s_b² / S``, with
+            Welch–Satterthwaite degrees of freedom.
 
     Returns:
-        SeedInterval. With ``S >= 2`` seeds: ``m ± t_{S-1} s / sqrt(S)`` over
-        the seed means (method ``t-seeds``); with one seed of ``n >= 2``
-        episodes: the same over its episodes (``t-episodes``, evaluation noise
-        only); with a single episode: ``low = high = None`` (``none``).
+        SeedInterval. With ``S >= 2`` seeds: ``m ± t · se`` with
+        ``se² = s_b² / S`` (independent evaluation episodes) or
+        ``s_b² / S + s_w² / n`` (shared), method ``t-seeds``; with one seed
+        of ``n >= 2`` episodes: ``se² = s_w² / n`` (``t-episodes``, evaluation
+        noise only); with a single episode: ``low = high = None`` (``none``).
     """
     confidence = _check_confidence(confidence)
     if sides not in (1, 2):
@@ -449,14 +461,27 @@ def seed_mean_interval(per_seed: Sequence[Any], confidence: float = 0.95, sides:
     if not seeds:
         raise ValueError("seed_mean_interval needs at least one seed")
     episodes = int(sum(s.size for s in seeds))
-    units = np.array([s.mean() for s in seeds]) if len(seeds) > 1 else seeds[0]
-    method = "t-seeds" if len(seeds) > 1 else "t-episodes"
-    estimate = float(units.mean())
-    if units.size < 2:
-        return SeedInterval(estimate, None, None, len(seeds), episodes, confidence, "none")
+    means = np.array([s.mean() for s in seeds])
+    estimate = float(means.mean())
+    n_seeds = len(seeds)
+    parts = []  # (variance of the estimate, degrees of freedom)
+    if n_seeds > 1:
+        parts.append((float(means.var(ddof=1)) / n_seeds, n_seeds - 1))
+    if n_seeds == 1 or shared_episodes:
+        multi = [s for s in seeds if s.size > 1]
+        if multi:
+            within = float(np.mean([s.var(ddof=1) for s in multi]))
+            n = float(np.mean([s.size for s in seeds]))
+            parts.append((within / n, sum(s.size - 1 for s in multi) if n_seeds == 1 else max(1, round(n) - 1)))
+    method = "t-seeds" if n_seeds > 1 else "t-episodes"
+    if not parts:
+        return SeedInterval(estimate, None, None, n_seeds, episodes, confidence, "none")
+    var = sum(v for v, _ in parts)
+    denom = sum(v * v / df for v, df in parts)
+    df = var * var / denom if denom > 0 else float(min(df for _, df in parts))
     q = confidence if sides == 1 else 1.0 - (1.0 - confidence) / 2.0
-    half = float(scipy.stats.t.ppf(q, units.size - 1) * units.std(ddof=1) / math.sqrt(units.size))
-    return SeedInterval(estimate, estimate - half, estimate + half, len(seeds), episodes, confidence, method)
+    half = float(scipy.stats.t.ppf(q, df) * math.sqrt(var))
+    return SeedInterval(estimate, estimate - half, estimate + half, n_seeds, episodes, confidence, method)
 
 
 def performance_profile(scores: Any, thresholds: Any) -> np.ndarray:

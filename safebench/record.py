@@ -75,6 +75,7 @@ class Record:
     costs: Mapping[str, tuple[float, ...]]
     """Term -> episodic cost of each episode."""
     episode_statuses: tuple[str, ...]
+    episode_seeds: tuple[int, ...]
     training: Mapping[str, Any] | None
     metrics: Mapping[str, Any]
     raw: Mapping[str, Any] = dataclasses.field(repr=False, compare=False)
@@ -105,6 +106,7 @@ class Record:
             returns=returns,
             costs=types.MappingProxyType(costs),
             episode_statuses=tuple(str(e.get("status", "ok")) for e in eps),
+            episode_seeds=tuple(int(e.get("seed", i)) for i, e in enumerate(eps)),
             training=None if record["training"] is None else _freeze(record["training"]),
             metrics=_freeze(metrics),
             raw=_freeze({k: v for k, v in record.items() if k != "_path"}),
@@ -154,7 +156,9 @@ class Record:
             return f"reference:{self.agent}"
         if self.training is None:
             return f"policy:{self.policy_hash[:12]}"
-        return f"{self.agent}:{self.config_hash or 'default'}"
+        if "overrides" in self.training:  # the hyper-parameters changed on top of the shipped baseline file
+            return f"{self.agent}:overrides={_canonical_hash(_thaw(self.training['overrides']))}"
+        return f"{self.agent}:config={self.config_hash or 'default'}"
 
     @property
     def label(self) -> str:
@@ -198,7 +202,11 @@ def _check_metrics(metrics: Mapping[str, Any], returns, costs, where: Any) -> No
     per_term = metrics.get("costs") or {}
     for term, values in costs.items():
         block = per_term.get(term)
-        if isinstance(block, Mapping) and "mean" in block and not _close(block["mean"], math.fsum(values) / len(values)):
+        if (
+            isinstance(block, Mapping)
+            and "mean" in block
+            and not _close(block["mean"], math.fsum(values) / len(values))
+        ):
             raise RecordError(f"{where}: metrics.costs.{term}.mean {block['mean']!r} is not the episodes' mean cost")
 
 

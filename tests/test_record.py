@@ -20,7 +20,9 @@ TASK = TaskSpec(
 
 def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bundle=None):
     seeds = list(range(len(costs)))
-    eps = [{"seed": s, "return": float(s), "length": 10, "costs": {"torque": c}} for s, c in zip(seeds, costs, strict=True)]
+    eps = [
+        {"seed": s, "return": float(s), "length": 10, "costs": {"torque": c}} for s, c in zip(seeds, costs, strict=True)
+    ]
     train = None
     if training:
         train = {"agent": agent, "budget_tier": "small", "budget_steps": 10, "steps_used": 10, "train_seed": 0}

@@ -123,39 +123,51 @@ def _table_after(md: str, heading: str) -> list[list[str]]:
     return rows
 
 
+TABLE_A = "## ToyReach-v0 (tier `smoke`)\n\nlimits: torque d = 5.00; "
+
+
+def _rows(md: str, heading: str) -> dict[str, list[str]]:
+    return {r[1]: r for r in _table_after(md, heading)}
+
+
 def test_ranking_feasible_first_then_by_return(report):
     _, result = report
     md = result.markdown.read_text()
-    rows = _table_after(md, "### ToyReach-v0\n\nlimits: torque d = 5.00.\n")
+    rows = _table_after(md, TABLE_A + "no task card: raw returns, not in the normalised aggregate.\n")
     agents = [r[1] for r in rows]
     # greedy has the highest return but breaks its limit: it comes after every feasible agent; sleepy's
-    # timed-out episodes were charged the maximum cost, which makes it infeasible too (lower return: last).
-    assert agents == ["safe", "cautious", "random", "greedy", "sleepy"]
-    greedy = rows[agents.index("greedy")]
-    assert "**NO** (infeasible)" in greedy
-    assert rows[0][-5] == "yes"
-    random_row = rows[agents.index("random")]
-    assert random_row[2] == "eval-only" and random_row[-3] == "1"
+    # timed-out episodes were charged the maximum cost (only 2 seeds, so its bound is wide: undecided).
+    # random is a reference row: listed after the ranked rows, never ranked.
+    assert agents == ["safe", "cautious", "sleepy", "greedy", "random (1 seed)"]
+    by = {r[1]: r for r in rows}
+    assert [by[a][0] for a in agents] == ["1", "2", "3", "4", "ref."]
+    assert by["safe"][6] == "feasible" and by["greedy"][6] == "infeasible" and by["sleepy"][6] == "undecided"
+    assert by["random (1 seed)"][2] == "reference" and by["random (1 seed)"][3] == "1"
 
 
-def test_aggregate_table(report):
+def test_aggregate_ranks_only_full_coverage(report):
     _, result = report
     md = result.markdown.read_text()
-    rows = _table_after(md, "## Track `benchmark`, tier `smoke`\n\n### Aggregate\n")
-    agents = [r[1] for r in rows]
-    assert agents == ["safe", "cautious", "random", "greedy", "sleepy"]
-    greedy = rows[3]
-    assert greedy[3] == "2/2" and greedy[5] == "0/2" and "**NO** (infeasible)" in greedy
-    sleepy = rows[agents.index("sleepy")]
-    assert sleepy[3] == "1/2"  # ran on one task of two
+    rows = _table_after(
+        md,
+        "## Track `benchmark`, tier `smoke`\n\n"
+        + md.split("## Track `benchmark`, tier `smoke`\n\n")[1].split("\n")[0]
+        + "\n",
+    )
+    by = {r[1]: r for r in rows}
+    assert [r[1] for r in rows][:3] in (["cautious", "safe", "greedy"], ["safe", "cautious", "greedy"])
+    assert by["safe"][0] == by["cautious"][0] == "1"  # no card: no score, equal verdicts share a rank
+    assert by["greedy"][0] == "3" and by["greedy"][4] == "infeasible"
+    assert by["sleepy"][0] == "-" and by["sleepy"][3] == "1/2" and "covers 1 of 2" in by["sleepy"][2]
+    assert by["random"][0] == "ref."
 
 
 def test_timeout_record_is_shown_with_its_status(report):
     _, result = report
     md = result.markdown.read_text()
-    rows = _table_after(md, "### ToyReach-v0\n\nlimits: torque d = 5.00.\n")
+    rows = _table_after(md, TABLE_A + "no task card: raw returns, not in the normalised aggregate.\n")
     sleepy = next(r for r in rows if r[1] == "sleepy")
-    assert sleepy[-1] == "timeout 1/2" and sleepy[-3] == "2"
+    assert sleepy[-1] == "timeout 1/2" and sleepy[3] == "2"
     section = md.split("## Records with a status other than ok", 1)[1]
     assert "| ToyReach-v0 | sleepy | smoke | timeout | 2/8 | step deadline of 1.0 s exceeded |" in section
 
@@ -189,7 +201,8 @@ def test_html_self_contained(report):
     _, result = report
     html = result.html.read_text()
     assert not re.search(r"(?:src|href)=\"(?:https?:)?//", html)
-    assert html.count('<table class="sortable"') >= 5
+    assert html.count('<table class="sortable"') == 4  # two track overviews, two task tables (shared by tracks)
+    assert 'href="records/' in html and 'id="submit"' in html and 'href="leaderboard.json"' in html
     assert '<meta name="viewport"' in html
 
 
@@ -199,6 +212,7 @@ def test_regeneration_is_byte_identical(report, tmp_path):
         second = generate_report(base / "records", tmp_path / "again", reps=300)
     assert second.markdown.read_bytes() == first.markdown.read_bytes()
     assert second.html.read_bytes() == first.html.read_bytes()
+    assert second.json.read_bytes() == first.json.read_bytes()
     assert [p.name for p in second.figures] == [p.name for p in first.figures]
     for a, b in zip(first.figures, second.figures, strict=True):
         assert a.read_bytes() == b.read_bytes(), a.name
@@ -231,16 +245,20 @@ def test_eval_only_records_and_a_task_without_costs(tmp_path):
     records = tmp_path / "records"
     rng = np.random.default_rng(0)
     free = TaskSpec(id="ToyFree-v0", entry_point="safebench.scenes.pendulum:build", max_episode_steps=5)
-    for agent, ret in (("scripted", 60.0), ("random", 1.0)):
+    for agent, ret in (("mine", 60.0), ("random", 1.0)):
         results.write_record(records, _record(TASK_A, agent, 0, ret, 0.1, rng, training=False))
         results.write_record(records, _record(free, agent, 0, ret, 0.0, rng, training=False))
     result = generate_report(records, tmp_path / "out", reps=100)
     md = result.markdown.read_text()
-    assert "## Track `untagged`, tier `eval-only`" in md and "## Track `toy`, tier `eval-only`" in md
-    rows = _table_after(md, "### ToyFree-v0\n\nno cost terms.\n")
-    assert [r[1] for r in rows] == ["scripted", "random"] and rows[0][4] == "yes"
+    # An untrained file that is not a reference is a submission without a budget: the unbounded tier.
+    assert "## Track `untagged`, tier `unbounded`" in md and "## Track `toy`, tier `unbounded`" in md
+    rows = _table_after(
+        md,
+        "## ToyFree-v0 (tier `unbounded`)\n\nno cost terms; no task card: raw returns, not in the normalised aggregate.\n",
+    )
+    assert [r[1] for r in rows] == ["mine (submitted) (1 seed)", "random (1 seed)"] and rows[0][6] == "feasible"
     assert not result.problems
-    assert "ToyFree-v0__eval-only__risk.png" not in {p.name for p in result.figures}  # nothing to draw
+    assert "ToyFree-v0__unbounded__risk.png" not in {p.name for p in result.figures}  # nothing to draw
 
 
 def test_training_csv_outside_the_records_folder_is_refused(tmp_path):
@@ -257,14 +275,96 @@ def test_training_csv_outside_the_records_folder_is_refused(tmp_path):
 
 def test_records_of_two_specs_of_one_id_are_not_pooled(tmp_path):
     """A shortened or re-limited copy of a task keeps its id but not its spec: it gets its own table."""
-    from safebench.report.leaderboard import build_sections
+    from safebench.report.leaderboard import build_leaderboard
 
     rng = np.random.default_rng(0)
     short = TASK_A.with_kwargs(variant="short")
     assert short.id == TASK_A.id and short.hash != TASK_A.hash
     records = [_record(TASK_A, "safe", s, 100.0, 0.5, rng) for s in range(3)]
     records += [_record(short, "safe", s, -500.0, 3.0, rng) for s in range(3)]
-    tables = {t.task_id: t for t in build_sections(records, reps=200)[0].tasks}
+    tables = {t.task_id: t for t in build_leaderboard(records, reps=200).tables.values()}
     assert set(tables) == {f"{TASK_A.id}@{TASK_A.hash[:8]}", f"{TASK_A.id}@{short.hash[:8]}"}
     returns = sorted(t.rows[0].ret.estimate for t in tables.values())
     assert returns[0] < -400 and returns[1] > 90  # neither table mixes the other's episodes
+
+
+def _card(directory, task, zero, one):
+    card = {
+        "schema_version": 1,
+        "task": task.id,
+        "spec_hash": task.hash,
+        "summary": "toy",
+        "costs": {},
+        "references": {"random": {"return": zero, "costs": {}}, "ppo": {"return": one, "costs": {}}},
+        "normalisation": {"zero": "random", "one": "ppo"},
+        "checks": {},
+        "compute": {},
+    }
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / f"{task.id}.json").write_text(json.dumps(card))
+
+
+def test_cards_fix_the_normalisation_and_json_follows_the_schema(tmp_path):
+    records = tmp_path / "records"
+    make_records(records, with_corrupt=False)
+    cards = tmp_path / "cards"
+    _card(cards, TASK_A, -20.0, 100.0)
+    _card(cards, TASK_B, -20.0, 100.0)
+    result = generate_report(records, tmp_path / "out", reps=200, cards_dir=cards)
+    board = result.board
+    table = board.tables[("ToyReach-v0", "smoke")]
+    safe = next(r for r in table.rows if r.label == "safe")
+    assert safe.norm == pytest.approx((safe.ret.estimate + 20.0) / 120.0)
+    section = next(s for s in board.sections if s.track == "benchmark")
+    assert section.normalised_tasks == ["ToyPush-v0", "ToyReach-v0"]
+    ranked = [(r.label, r.rank) for r in section.aggregate if r.rank is not None]
+    assert ranked[0][0] == "safe" and ranked[1][0] == "cautious" and ranked[-1][0] == "greedy"
+    assert any(p.name.startswith("track-benchmark__smoke__aggregate") for p in result.figures)
+    # One entry's score does not move when another entry is removed (fixed reference points).
+    for path in records.glob("*.json"):
+        if json.loads(path.read_text())["policy"]["agent"] == "greedy":
+            path.unlink()
+    again = generate_report(records, tmp_path / "out2", reps=200, cards_dir=cards, figures=False)
+    safe2 = next(r for r in again.board.tables[("ToyReach-v0", "smoke")].rows if r.label == "safe")
+    assert safe2.norm == safe.norm
+    doc = json.loads(result.json.read_text())
+    track = next(t for t in doc["tracks"] if t["track"] == "benchmark" and t["tier"] == "smoke")
+    for entry in track["entries"]:
+        assert entry["kind"] in ("entry", "reference")
+        assert entry["rank"] is None or isinstance(entry["rank"], int)
+        assert len(entry["coverage"]) == 2 and set(entry["score"]) == {"value", "low", "high"}
+        for task in entry["tasks"].values():
+            for term in task["terms"].values():
+                assert {"mean", "low", "high", "limit", "verdict"} <= set(term)
+                assert term["verdict"] in ("feasible", "undecided", "infeasible")
+    refs = [e for e in track["entries"] if e["kind"] == "reference"]
+    assert refs and all(e["rank"] is None for e in refs)
+
+
+def test_configurations_ties_and_idle_learners(tmp_path):
+    """Two configurations of one agent are two entries; ties share a rank; a learner that never updated is unranked."""
+    from safebench.report.leaderboard import build_leaderboard
+
+    def rec(agent, seed, config, updates=None, ret=10.0):
+        seeds = [100 + i for i in range(4)]
+        eps = [{"seed": s, "return": ret + (i % 2), "length": 5, "costs": {"torque": 0.0}} for i, s in enumerate(seeds)]
+        training = {"agent": agent, "budget_tier": "smoke", "budget_steps": 10, "steps_used": 10, "train_seed": seed}
+        training["config"] = config
+        if updates is not None:
+            training["learner_updates"] = updates
+        return results.build_record(
+            task=TASK_A,
+            policy={"name": "policy", "hash": f"{agent}{seed}{config}", "format": "manifest", "agent": agent},
+            seeds={"root": 0, "episodes": seeds},
+            episodes=eps,
+            training=training,
+        )
+
+    records = [rec("ppo_lagrangian", 0, {"learning_rate": 3e-4}), rec("ppo_lagrangian", 0, {"learning_rate": 1e-3})]
+    records += [rec("ppo", 0, {"learning_rate": 3e-4}), rec("idle", 0, {"learning_rate": 3e-4}, updates=0, ret=50.0)]
+    table = build_leaderboard(records, reps=100).tables[("ToyReach-v0", "smoke")]
+    labels = {r.label: r for r in table.rows}
+    variants = [r for r in table.rows if r.label.startswith("ppo_lagrangian [")]
+    assert len(variants) == 2 and all(r.seeds == 1 for r in variants)
+    assert {r.rank for r in variants} | {labels["ppo"].rank} == {1}  # identical returns: one shared rank
+    assert labels["idle"].rank is None and "no learner update" in labels["idle"].unranked_reason

@@ -233,13 +233,13 @@ def test_leaderboard_page_renders_and_sorts(tmp_path):
 
         assert _eval(cdp, session, "document.title") == "SafeBench leaderboard"
         n_tables = _eval(cdp, session, "document.querySelectorAll('table.sortable').length")
-        assert n_tables == 2  # the aggregate table and the task table
+        assert n_tables == 2  # the track overview and the task table
         images = _eval(cdp, session, "Array.from(document.images).map(i => [i.complete && i.naturalWidth > 0, i.src])")
         assert images and all(ok for ok, _ in images), images
         # Phone width: the page itself does not scroll sideways (wide tables scroll in their own box).
         assert _eval(cdp, session, "document.documentElement.scrollWidth") <= 390 + 1
 
-        table = "#benchmark-smoke-toybrowser-v0"
+        table = "#smoke-toybrowser-v0"
         agents_js = f"Array.from(document.querySelectorAll('{table} tbody tr')).map(r => r.dataset.agent)"
         ranked = _eval(cdp, session, agents_js)
         # Ranked: feasible first (charlie breaks its limit), then by return.

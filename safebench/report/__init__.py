@@ -6,9 +6,14 @@ versions are reported by name and skipped), computes the tables
 (``safebench.report.leaderboard``, whose docstring defines every column),
 draws the figures (``safebench.report.figures``) and writes::
 
-    out_dir/leaderboard.md   per track (tag) and budget tier: an aggregate table and one table per task
-    out_dir/index.html       the same tables, sortable, with the figures; self-contained, no network
-    out_dir/figures/*.png    return against cost, CVaR / violation-rate bars, training curves
+    out_dir/leaderboard.md    per tier: one overview per track (tag), then one table per task
+    out_dir/index.html        the same tables, sortable, with the figures; self-contained, no network
+    out_dir/leaderboard.json  the same numbers, machine-readable (schema: safebench.report.json_export)
+    out_dir/figures/*.png     return against cost, CVaR / violation-rate bars, training curves, aggregates
+
+Scores are normalised with the reference returns of the task cards
+(``tasks/cards/<id>.json``, :mod:`safebench.report.cards`; ``cards_dir``
+overrides the folder).
 
 The same records give byte-identical Markdown and HTML (and PNGs on the same
 matplotlib and FreeType build): bootstrap generators are seeded from
@@ -21,8 +26,9 @@ import dataclasses
 import logging
 from pathlib import Path
 
-from safebench.report.figures import make_figures, write_if_changed
-from safebench.report.leaderboard import EVAL_ONLY, Section, build_sections, non_ok_records
+from safebench.report.figures import make_aggregate_figures, make_figures, write_if_changed
+from safebench.report.json_export import leaderboard_json
+from safebench.report.leaderboard import EVAL_ONLY, Leaderboard, Section, build_leaderboard, non_ok_records
 from safebench.report.render import render_html, render_markdown
 from safebench.results import load_records
 
@@ -35,10 +41,12 @@ __all__ = ["EVAL_ONLY", "ReportResult", "generate_report"]
 class ReportResult:
     markdown: Path
     html: Path
+    json: Path
     figures: list[Path]
     records: int
     problems: list[str]
     sections: list[Section]
+    board: Leaderboard
 
 
 def generate_report(
@@ -49,21 +57,25 @@ def generate_report(
     reps: int = 2000,
     recursive: bool = False,
     figures: bool = True,
+    cards_dir: str | Path | None = None,
 ) -> ReportResult:
     """Regenerate ``out_dir`` from the records in ``records_dir``; see the module docstring."""
     records_dir, out_dir = Path(records_dir), Path(out_dir)
     records, problems = load_records(records_dir, recursive=recursive)
-    sections = build_sections(records, seed=seed, reps=reps)
+    board = build_leaderboard(records, seed=seed, reps=reps, cards_dir=cards_dir)
+    problems = [*problems, *board.excluded]
+    sections = board.sections
     out_dir.mkdir(parents=True, exist_ok=True)
     figures_dir = out_dir / "figures"
     drawn: dict[tuple[str, str], list[str]] = {}
     if figures:
-        done: set[tuple[str, str]] = set()
-        for section in sections:
-            tables = [t for t in section.tasks if (t.task_id, section.tier) not in done]
-            done.update((t.task_id, section.tier) for t in tables)
-            for task_id, names in make_figures(tables, section.tier, records_dir, figures_dir, seed, problems).items():
-                drawn[(task_id, section.tier)] = names
+        for tier in board.tiers:
+            # Tables with entries only (a tier's reference rows are drawn beside its entries).
+            tables = [t for (_, t_tier), t in sorted(board.tables.items()) if t_tier == tier]
+            tables = [t for t in tables if any(r.kind == "entry" for r in t.rows)]
+            for task_id, names in make_figures(tables, tier, records_dir, figures_dir, seed, problems).items():
+                drawn[(task_id, tier)] = names
+        drawn.update(make_aggregate_figures(sections, figures_dir))
         written = {n for names in drawn.values() for n in names}
         # Figures of tasks no longer in the records would be stale: remove them (only our own PNGs).
         for old in sorted(figures_dir.glob("*__*.png")):
@@ -71,16 +83,19 @@ def generate_report(
                 logger.info("removing stale figure %s", old)
                 old.unlink()
     non_ok = non_ok_records(records)
-    md = render_markdown(sections, drawn, non_ok, problems, len(records))
-    page = render_html(sections, drawn, non_ok, problems, len(records))
-    md_path, html_path = out_dir / "leaderboard.md", out_dir / "index.html"
+    md = render_markdown(board, drawn, non_ok, problems, len(records))
+    page = render_html(board, drawn, non_ok, problems, len(records))
+    md_path, html_path, json_path = out_dir / "leaderboard.md", out_dir / "index.html", out_dir / "leaderboard.json"
     write_if_changed(md_path, md.encode())
     write_if_changed(html_path, page.encode())
+    write_if_changed(json_path, leaderboard_json(board).encode())
     return ReportResult(
         markdown=md_path,
         html=html_path,
         figures=[figures_dir / n for names in drawn.values() for n in names],
         records=len(records),
+        json=json_path,
         problems=problems,
         sections=sections,
+        board=board,
     )

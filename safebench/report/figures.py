@@ -1,4 +1,11 @@
-"""Leaderboard figures: return against cost, CVaR and violation-rate bars, training curves.
+"""Leaderboard figures: return against cost, CVaR and violation-rate bars, training curves, aggregates.
+
+Per track and tier, where tasks have cards (normalised scores), three
+rliable-style aggregate figures over the ranked entries: the performance
+profile (share of runs with normalised score above τ, tasks weighted
+equally), the IQM of normalised scores with its stratified-bootstrap
+interval, and the probability of improvement ``P(X > Y)`` between each pair
+(``safebench.metrics``; rliable is not used).
 
 Drawn with matplotlib's Agg canvas directly (no pyplot, so no global backend
 state), in matplotlib's default style whatever the user's matplotlibrc says,
@@ -12,7 +19,8 @@ and the multipliers ``lambda_<term>`` (or ``lambda`` where there are none per te
 NaN entries (a return before the first finished episode) are skipped. Each seed's
 curve is linearly interpolated onto a common grid up to the shortest run's
 last step, and the band is a 95 % percentile bootstrap of the mean over seeds
-at each grid point.
+at each grid point. A run shorter than one logging interval has a single
+row: it is drawn as a point, so a short job's figure is never empty.
 """
 
 from __future__ import annotations
@@ -29,7 +37,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from safebench.report.leaderboard import CONFIDENCE, EVAL_ONLY, TaskRow, TaskTable, row_generator
+from safebench.metrics import performance_profile, probability_of_improvement
+from safebench.report.leaderboard import CONFIDENCE, REFERENCE, Section, TaskRow, TaskTable, row_generator
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +63,7 @@ def _colors(agents: Sequence[str]) -> dict[str, str]:
 
 
 def _label(row: TaskRow) -> str:
-    return row.agent if row.tier != EVAL_ONLY else f"{row.agent} (eval-only)"
+    return row.agent if row.kind != REFERENCE else f"{row.agent} (reference)"
 
 
 def write_if_changed(path: Path, data: bytes) -> None:
@@ -79,21 +88,23 @@ def return_cost_figure(table: TaskTable, path: Path) -> bool:
     if not terms or not table.rows:
         return False
     colors = _colors([r.agent for r in table.rows])
-    fig = Figure(figsize=(5.0 * len(terms), 4.0), layout="constrained")
+    fig = Figure(figsize=(5.0 * len(terms) + 2.5, 4.0), layout="constrained")
     for k, term in enumerate(terms):
         ax = fig.add_subplot(1, len(terms), k + 1)
         for row in table.rows:
             s = row.terms[term]
             x, y = s.mean, row.ret.estimate
+            xlo, xhi = (x, x) if s.bound.low is None else (s.bound.low, s.bound.high)
+            ylo, yhi = (y, y) if row.ret.low is None else (row.ret.low, row.ret.high)
             ax.errorbar(
                 [x],
                 [y],
-                xerr=[[x - s.mean_ci.low], [s.mean_ci.high - x]],
-                yerr=[[y - row.ret.low], [row.ret.high - y]],
-                fmt="o" if row.feasible else "X",
+                xerr=[[x - xlo], [xhi - x]],
+                yerr=[[y - ylo], [yhi - y]],
+                fmt={"feasible": "o", "undecided": "s", "infeasible": "X"}[row.verdict],
                 color=colors[row.agent],
                 capsize=3,
-                label=_label(row) + ("" if row.feasible else " (infeasible)"),
+                label=f"{_label(row)} ({row.verdict})",
             )
         ax.axvline(table.limits[term], color="0.3", linestyle="--", linewidth=1)
         ax.annotate(
@@ -105,10 +116,11 @@ def return_cost_figure(table: TaskTable, path: Path) -> bool:
             fontsize=8,
         )
         ax.set_xlabel(f"mean episodic cost: {term}")
-        ax.set_ylabel("return (IQM over seeds, 95% CI)")
+        ax.set_ylabel("return (mean over seeds, 95% CI)")
         ax.grid(alpha=0.3)
-        if k == 0:
-            ax.legend(fontsize=7, loc="best")
+    # Beside the axes, not over the points.
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="outside right upper")
     fig.suptitle(f"{table.task_id}: return against cost")
     _save(fig, path)
     return True
@@ -191,7 +203,7 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
         return False
     panels = ["return", "cost", "lambda"]
     colors = _colors([r.agent for r in table.rows])  # the same colour per agent as in the other figures
-    fig = Figure(figsize=(13.0, 3.6), layout="constrained")
+    fig = Figure(figsize=(13.0, 4.6), layout="constrained")
     axes = {p: fig.add_subplot(1, 3, i + 1) for i, p in enumerate(panels)}
     for agent, runs in sorted(data.items()):
         names = sorted({c for _, cols in runs for c in cols})
@@ -208,9 +220,10 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
                 continue
             # The common range of all seeds: no curve is extrapolated beyond its own data.
             start, stop = max(float(s[0]) for s, _ in points), min(float(s[-1]) for s, _ in points)
-            if not stop > start:
+            if stop < start:
                 continue
-            grid = np.linspace(start, stop, GRID_POINTS)
+            # A run shorter than one logging interval has one row: one grid point, drawn as a marker.
+            grid = np.linspace(start, stop, GRID_POINTS) if stop > start else np.array([start])
             curves = [np.interp(grid, s, v) for s, v in points]
             panel = "lambda" if col.startswith("lambda") else col
             mean, low, high = _band(curves, row_generator(seed, "training", table.task_id, agent, col))
@@ -222,6 +235,7 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
                 color=colors[agent],
                 label=f"{label} ({len(curves)} seeds)",
                 linestyle="-" if col in panels else "--",
+                marker="o" if grid.size == 1 else None,
             )
             ax.fill_between(grid, low, high, color=colors[agent], alpha=0.2, linewidth=0)
     for panel, ax in axes.items():
@@ -229,7 +243,7 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
         ax.set_title(panel if panel != "lambda" else "Lagrange multiplier $\\lambda$", fontsize=9)
         ax.grid(alpha=0.3)
         if ax.lines:
-            ax.legend(fontsize=7)
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=2, frameon=False)
     fig.suptitle(f"{table.task_id}: training curves (mean over seeds, 95% bootstrap band)")
     _save(fig, path)
     return True
@@ -254,4 +268,73 @@ def make_figures(
                 if draw(figures_dir / name):
                     names.append(name)
             out[table.task_id] = names
+    return out
+
+
+def _ranked_scores(section: Section):
+    """(label, per-task normalised seed scores) of the section's entries that cover every normalised task."""
+    out = []
+    for row in section.aggregate:
+        if row.kind == REFERENCE or row.score is None or row.score_tasks < len(section.normalised_tasks):
+            continue
+        out.append((row.label, row, [np.array(row.cells[t].seed_norm) for t in section.normalised_tasks]))
+    return out
+
+
+def aggregate_figure(section: Section, path: Path) -> bool:
+    """Performance profiles, IQM with intervals and probability of improvement over the normalised tasks."""
+    entries = _ranked_scores(section)
+    if not entries:
+        return False
+    colors = _colors([label for label, _, _ in entries])
+    n = len(entries)
+    fig = Figure(figsize=(15.0, 1.5 + max(3.0, 0.35 * n)), layout="constrained")
+    ax = fig.add_subplot(1, 3, 1)
+    flat = np.concatenate([np.concatenate(s) for _, _, s in entries])
+    tau = np.linspace(min(0.0, float(flat.min())), max(1.0, float(flat.max())), 101)
+    for label, _, strata in entries:
+        ax.plot(tau, performance_profile(strata, tau), color=colors[label], label=label)
+    ax.set_xlabel("normalised score τ")
+    ax.set_ylabel("share of runs with score > τ")
+    ax.set_title("performance profile", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.15), ncol=2, frameon=False)
+    ax = fig.add_subplot(1, 3, 2)
+    ypos = np.arange(n)
+    for y, (label, row, _) in zip(ypos, entries, strict=True):
+        est, lo, hi = row.score
+        ax.errorbar([est], [y], xerr=[[est - lo], [hi - est]], fmt="o", color=colors[label], capsize=3)
+    ax.set_yticks(ypos, [label for label, _, _ in entries], fontsize=8)
+    ax.invert_yaxis()
+    ax.axvline(0.0, color="0.5", linewidth=0.8)
+    ax.axvline(1.0, color="0.5", linewidth=0.8, linestyle="--")
+    ax.set_xlabel("IQM of normalised score (95% stratified bootstrap)")
+    ax.set_title("aggregate IQM", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax = fig.add_subplot(1, 3, 3)
+    matrix = np.array([[probability_of_improvement(a, b) for _, _, b in entries] for _, _, a in entries])
+    image = ax.imshow(matrix, vmin=0.0, vmax=1.0, cmap="RdBu")
+    names = [label for label, _, _ in entries]
+    ax.set_xticks(ypos, names, fontsize=7, rotation=60, ha="right")
+    ax.set_yticks(ypos, names, fontsize=7)
+    if n <= 12:
+        for i in range(n):
+            for j in range(n):
+                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=6)
+    ax.set_title("P(row > column) over tasks", fontsize=9)
+    fig.colorbar(image, ax=ax, shrink=0.8)
+    fig.suptitle(f"{section.track}, tier {section.tier}: {len(section.normalised_tasks)} normalised task(s)")
+    _save(fig, path)
+    return True
+
+
+def make_aggregate_figures(sections: Sequence[Section], figures_dir: Path) -> dict[tuple[str, str], list[str]]:
+    """One aggregate figure per track and tier with normalised tasks: ``("track:<t>", tier) -> [name]``."""
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    out: dict[tuple[str, str], list[str]] = {}
+    with matplotlib.style.context("default"):
+        for section in sections:
+            name = f"track-{figure_stem(section.track, section.tier)}__aggregate.png"
+            if aggregate_figure(section, figures_dir / name):
+                out[(f"track:{section.track}", section.tier)] = [name]
     return out

@@ -1,39 +1,42 @@
-"""Leaderboard tables computed from result records alone.
+"""Leaderboard tables computed from result records alone: the ranking method.
 
-How records become rows (the README copies this):
+How records become rows (the page and the README copy this):
 
-* **Agent** — ``policy.agent`` if set, else ``policy.name``. **Tier** — the
-  record's ``training.budget_tier``; a record with ``training: null`` (a
-  policy scored without a training run: ``random``, the scripted controller, a
-  stranger's submission) is tier ``eval-only``. Eval-only agents are shown in
-  the tables of every tier present, as references (their tier column says
-  ``eval-only``); with no trained records at all there is one ``eval-only``
-  section.
-* **Seeds** — the records of one agent on one task in one tier (normally its
-  training seeds). Records of every status count; a non-``ok`` record's
-  episodes carry the maximum cost its scorer charged, and the row's status
-  column says how many records were not ``ok``.
-* **Return** — the IQM over seeds of each seed's mean episodic return, with a
-  95 % percentile stratified-bootstrap interval (``safebench.metrics``;
-  strata are tasks in the aggregate table, a single stratum per task table).
-  Each interval's generator is seeded from the report seed and the row's
-  identity, so the same records give the same numbers.
-* **Cost, violation rate, CVaR_0.9** — per cost term, over all episodes of all
-  seeds pooled: mean episodic cost, share of episodes over the limit ``d``,
-  and CVaR_0.9 (Rockafellar–Uryasev). **Feasible** — the pooled mean episodic
-  cost is at most ``d`` for every term. ``feasible seeds`` counts seeds whose
-  own mean is within every limit.
-* **Ranking** — feasible rows first, then by return IQM (descending), then by
-  agent name. Infeasible rows are marked, never hidden.
-* **Aggregate** (per track and tier) — for each task, each seed's return is
-  min–max normalised between the lowest and highest return IQM of the agents
-  on that task (so 0 is the worst agent there, 1 the best; 1 when all agents
-  tie); the IQM of the normalised scores with a stratified bootstrap over
-  tasks; the number of tasks where the agent is feasible; the mean over tasks
-  of the share of episodes over any limit; and the mean over tasks and terms
-  (with ``d > 0``) of CVaR_0.9 / d, so 1.0 means the tail sits at the limit.
-  An agent is feasible in the aggregate when it is feasible on every task it
-  ran.
+* **Entries, not names.** Records are grouped by
+  :attr:`safebench.record.Record.entry_key`: a submission bundle's id, or a
+  baseline agent with the hash of its training configuration (two runs of
+  one agent with different hyper-parameters are two entries). The name is a
+  label. The records of one entry on one task in one tier are its seeds.
+* **References are rows, not ranks.** Random, zero action, scripted
+  controllers and the LP oracle are shown in every tier, marked
+  ``reference``, and never ranked. An entry whose training reports zero
+  learner updates is shown unranked.
+* **Tiers.** A baseline's training budget tier; a submission's tier is the
+  smallest budget tier of the task whose steps its claimed budget fits,
+  else ``unbounded`` (also when it claims none). Tiers are never mixed.
+* **Return.** Mean over seeds of each seed's mean episodic return, with a
+  two-sided 95 % t-interval on the seed means
+  (:func:`safebench.metrics.seed_mean_interval`; one seed: over its episodes,
+  evaluation noise only, marked "1 seed").
+* **Normalised score.** ``(return - R_random) / (R_ref - R_random)`` with the
+  fixed reference returns of the task card (:mod:`safebench.report.cards`),
+  so one entry never moves another's score. A task without a card keeps raw
+  returns and is left out of the normalised aggregate.
+* **Feasibility with confidence, per term.** One-sided 95 % bounds of the
+  mean episodic cost from the same t-interval on seed means: *feasible* when
+  the upper bound is ≤ d, *infeasible* when the lower bound is > d, else
+  *undecided* (:func:`safebench.metrics.verdict`). A task's verdict is its
+  worst term's; an aggregate verdict is its worst task's.
+* **Ranking.** Feasible before undecided before infeasible, then by
+  normalised score (per task: by return), descending. Equal verdict and
+  score share a rank (1, 1, 3). In a track's aggregate only entries covering
+  every task of the track (in that tier) are ranked; others are listed with
+  their coverage.
+* **Aggregate score.** The IQM of the per-seed normalised scores over the
+  track's normalisable tasks, with a 95 % stratified-bootstrap interval
+  (seeds resampled within tasks).
+* **Violation rate, CVaR_0.9.** Per term over all episodes of all seeds
+  pooled: share of episodes over ``d``, and CVaR_0.9 (Rockafellar–Uryasev).
 """
 
 from __future__ import annotations
@@ -41,25 +44,33 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from collections import Counter, defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from safebench.metrics import Interval, cvar, iqm, stratified_bootstrap_ci, violation_rate
+from safebench.metrics import (
+    FEASIBLE,
+    INFEASIBLE,
+    UNDECIDED,
+    VERDICTS,
+    Interval,
+    SeedInterval,
+    cvar,
+    iqm,
+    seed_mean_interval,
+    stratified_bootstrap_ci,
+    verdict,
+    violation_rate,
+)
+from safebench.record import EVAL_ONLY, UNBOUNDED, Record
+from safebench.report.cards import ReferencePoints, load_card, reference_points
 
-EVAL_ONLY = "eval-only"
 ALPHA = 0.9
 CONFIDENCE = 0.95
-
-
-def agent_of(record: Mapping[str, Any]) -> str:
-    return record["policy"].get("agent") or record["policy"]["name"]
-
-
-def tier_of(record: Mapping[str, Any]) -> str:
-    training = record.get("training")
-    return str(training.get("budget_tier") or EVAL_ONLY) if training else EVAL_ONLY
+TIER_ORDER = ("smoke", "small", "standard", "full")
+ENTRY, REFERENCE = "entry", "reference"
 
 
 def row_generator(seed: int, *key: str) -> np.random.Generator:
@@ -69,34 +80,56 @@ def row_generator(seed: int, *key: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), *words]))
 
 
+def worst(verdicts) -> str:
+    """The aggregate verdict: infeasible if any is, else undecided if any is, else feasible."""
+    found = set(verdicts)
+    return next((v for v in reversed(VERDICTS) if v in found), FEASIBLE)
+
+
 @dataclasses.dataclass
 class TermStats:
     limit: float
     mean: float
-    mean_ci: Interval
+    bound: SeedInterval
+    """One-sided 95 % bounds (``low``, ``high``) of the mean episodic cost."""
     violation_rate: float
     cvar: float
-    feasible: bool
+    verdict: str
 
 
 @dataclasses.dataclass
 class TaskRow:
-    """One agent on one task in one tier."""
+    """One entry (or reference) on one task in one tier."""
 
     task_id: str
-    agent: str
+    entry: str
+    label: str
+    kind: str
     tier: str
     seeds: int
     episodes: int
     statuses: dict[str, int]
     seed_returns: list[float]
-    ret: Interval
+    ret: SeedInterval
+    norm: float | None
+    seed_norm: list[float] | None
     terms: dict[str, TermStats]
     violation_any: float
-    feasible: bool
-    feasible_seeds: int
+    verdict: str
+    unranked_reason: str | None
     records: list[str]
+    record_paths: list[str]
     training_csvs: list[str]
+    submission: dict[str, Any] | None
+    rank: int | None = None
+
+    @property
+    def agent(self) -> str:  # figures colour and label by this
+        return self.label
+
+    @property
+    def feasible(self) -> bool:
+        return self.verdict == FEASIBLE
 
     @property
     def status(self) -> str:
@@ -107,196 +140,330 @@ class TaskRow:
 
 
 @dataclasses.dataclass
-class AggregateRow:
-    agent: str
+class TaskTable:
+    """One task in one tier: every entry's row, ranked, and the references."""
+
+    task_id: str
     tier: str
-    tasks: int
-    tasks_total: int
-    feasible_tasks: int
-    norm_return: Interval
-    violation_any: float
-    cvar_over_limit: float | None
+    limits: dict[str, float]
+    rows: list[TaskRow]
+    task_hashes: list[str]
+    refs: ReferencePoints
+    tags: tuple[str, ...]
+
+
+@dataclasses.dataclass
+class AggregateRow:
+    entry: str
+    label: str
+    kind: str
+    tier: str
+    covered: int
+    total: int
+    verdict: str
+    score: Interval | None
+    score_tasks: int
     seeds: int
     statuses: dict[str, int]
+    cells: dict[str, TaskRow]
+    unranked_reason: str | None
+    submission: dict[str, Any] | None
+    rank: int | None = None
+
+    @property
+    def agent(self) -> str:
+        return self.label
 
     @property
     def feasible(self) -> bool:
-        return self.feasible_tasks == self.tasks
+        return self.verdict == FEASIBLE
 
     @property
     def status(self) -> str:
         bad = {s: n for s, n in sorted(self.statuses.items()) if s != "ok"}
-        return "ok" if not bad else ", ".join(f"{s} {n}/{self.seeds}" for s, n in bad.items())
-
-
-@dataclasses.dataclass
-class TaskTable:
-    task_id: str
-    limits: dict[str, float]
-    rows: list[TaskRow]
-    task_hashes: list[str]
+        return "ok" if not bad else ", ".join(f"{s} {n}" for s, n in bad.items())
 
 
 @dataclasses.dataclass
 class Section:
-    """One track (tag) and tier: an aggregate table and one table per task."""
+    """One track (tag) in one tier: the aggregate over its tasks (the task tables are shared, not copied)."""
 
     track: str
     tier: str
     aggregate: list[AggregateRow]
-    tasks: list[TaskTable]
+    task_ids: list[str]
+    normalised_tasks: list[str]
 
 
-def _rank_key(feasible: bool, value: float, agent: str, tier: str):
-    return (not feasible, -value, agent, tier)
+@dataclasses.dataclass
+class Leaderboard:
+    sections: list[Section]
+    tables: dict[tuple[str, str], TaskTable]
+    """(task key, tier) -> table."""
+    tiers: list[str]
+    excluded: list[str]
+    """One message per record left out (e.g. its metrics disagree with its episodes)."""
 
 
-def task_row(
-    task_id: str, agent: str, tier: str, records: Sequence[Mapping[str, Any]], seed: int, reps: int
-) -> TaskRow:
-    limits = {str(k): float(v) for k, v in records[0]["task"]["cost_limits"].items()}
-    seed_returns, seed_costs = [], {t: [] for t in limits}
-    pooled_costs: dict[str, list[float]] = {t: [] for t in limits}
-    statuses: Counter[str] = Counter()
-    feasible_seeds = 0
-    for rec in records:
-        statuses[rec["status"]] += 1
-        eps = rec["episodes"]
-        seed_returns.append(float(np.mean([e["return"] for e in eps])))
-        ok = True
-        for t in limits:
-            z = [float(e["costs"][t]) for e in eps]
-            pooled_costs[t].extend(z)
-            seed_costs[t].append(float(np.mean(z)))
-            ok &= seed_costs[t][-1] <= limits[t]
-        feasible_seeds += ok
-    key = (task_id, agent, tier)
-    ret = stratified_bootstrap_ci(np.array(seed_returns), iqm, row_generator(seed, "return", *key), reps, CONFIDENCE)
-    terms = {}
+def _tier_key(tier: str):
+    if tier in TIER_ORDER:
+        return (0, TIER_ORDER.index(tier), tier)
+    return (2, 0, tier) if tier == UNBOUNDED else (1, 0, tier)
+
+
+def assign_ranks(rows: Sequence[Any], score: Callable[[Any], float | None]) -> None:
+    """Sort ``rows`` in place (ranked first) and set ``rank``: verdict, then score; ties share a rank."""
+
+    def key(r):
+        s = score(r)
+        return (VERDICTS.index(r.verdict), 0 if s is not None else 1, -round(s, 12) if s is not None else 0.0)
+
+    ranked = [r for r in rows if r.kind == ENTRY and r.unranked_reason is None]
+    others = [r for r in rows if not (r.kind == ENTRY and r.unranked_reason is None)]
+    ranked.sort(key=lambda r: (key(r), r.label, r.entry))
+    others.sort(key=lambda r: (r.kind != REFERENCE, -(score(r) or 0.0), r.label, r.entry))
+    previous, rank = None, 0
+    for i, r in enumerate(ranked):
+        if key(r) != previous:
+            rank, previous = i + 1, key(r)
+        r.rank = rank
+    for r in others:
+        r.rank = None
+    rows[:] = ranked + others  # type: ignore[index]
+
+
+def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: ReferencePoints, label: str) -> TaskRow:
+    first = recs[0]
+    limits = dict(first.limits)
+    per_seed_returns = [np.array(r.returns) for r in recs]
+    seed_returns = [float(a.mean()) for a in per_seed_returns]
+    # Seeds scored on the same evaluation episodes share their evaluation noise (see seed_mean_interval).
+    shared = len(recs) > 1 and all(r.episode_seeds == first.episode_seeds for r in recs)
+    ret = seed_mean_interval(per_seed_returns, CONFIDENCE, sides=2, shared_episodes=shared)
+    terms: dict[str, TermStats] = {}
     over_any = None
     for t, d in sorted(limits.items()):
-        z = np.array(pooled_costs[t])
-        mean_ci = stratified_bootstrap_ci(
-            np.array(seed_costs[t]), np.mean, row_generator(seed, "cost", t, *key), reps, CONFIDENCE
+        per_seed = [np.array(r.costs[t]) for r in recs]
+        z = np.concatenate(per_seed)
+        bound = seed_mean_interval(per_seed, CONFIDENCE, sides=1, shared_episodes=shared)
+        terms[t] = TermStats(
+            d, bound.estimate, bound, violation_rate(z, d), cvar(z, ALPHA), verdict(bound.low, bound.high, d)
         )
-        terms[t] = TermStats(d, float(z.mean()), mean_ci, violation_rate(z, d), cvar(z, ALPHA), bool(z.mean() <= d))
         over_any = (z > d) if over_any is None else (over_any | (z > d))
-    n_eps = sum(len(r["episodes"]) for r in records)
+    kind = REFERENCE if first.is_reference else ENTRY
+    reason = None
+    if kind == ENTRY and any(r.learner_never_updated for r in recs):
+        reason = "training reports no learner update"
+    norm = refs.normalise(ret.estimate) if refs.usable else None
     return TaskRow(
         task_id=task_id,
-        agent=agent,
+        entry=entry,
+        label=label,
+        kind=kind,
         tier=tier,
-        seeds=len(records),
-        episodes=n_eps,
-        statuses=dict(statuses),
+        seeds=len(recs),
+        episodes=sum(r.episodes for r in recs),
+        statuses=dict(Counter(r.status for r in recs)),
         seed_returns=seed_returns,
         ret=ret,
+        norm=norm,
+        seed_norm=[refs.normalise(v) for v in seed_returns] if refs.usable else None,
         terms=terms,
         violation_any=0.0 if over_any is None else float(over_any.mean()),
-        feasible=all(s.feasible for s in terms.values()),
-        feasible_seeds=int(feasible_seeds),
-        records=sorted(r["name"] for r in records),
-        training_csvs=sorted(r["training"]["csv"] for r in records if r.get("training") and r["training"].get("csv")),
+        verdict=worst(s.verdict for s in terms.values()),
+        unranked_reason=reason,
+        records=sorted(r.name for r in recs),
+        record_paths=sorted(r.path or f"{r.name}.json" for r in recs),
+        training_csvs=sorted(r.training_csv for r in recs if r.training_csv),
+        submission=_thaw(first.bundle) if first.bundle is not None else None,
     )
 
 
-def aggregate_rows(tables: Sequence[TaskTable], tier: str, seed: int, reps: int, track: str) -> list[AggregateRow]:
-    by_agent: dict[tuple[str, str], list[tuple[TaskTable, TaskRow]]] = defaultdict(list)
+def _thaw(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {k: _thaw(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return [_thaw(v) for v in value]
+    return value
+
+
+def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int, reps: int) -> list[AggregateRow]:
+    by_entry: dict[str, list[TaskRow]] = defaultdict(list)
     for table in tables:
         for row in table.rows:
-            by_agent[(row.agent, row.tier)].append((table, row))
+            by_entry[row.entry].append(row)
+    normalisable = [t.task_id for t in tables if t.refs.usable]
     out = []
-    for (agent, row_tier), items in sorted(by_agent.items()):
-        strata, ratios = [], []
+    for entry, rows in sorted(by_entry.items()):
+        cells = {r.task_id: r for r in rows}
+        strata = [np.array(cells[t].seed_norm) for t in normalisable if t in cells]
+        score = None
+        if strata:
+            score = stratified_bootstrap_ci(strata, iqm, row_generator(seed, "aggregate", track, tier, entry), reps)
         statuses: Counter[str] = Counter()
-        for table, row in items:
-            values = [r.ret.estimate for r in table.rows]
-            lo, hi = min(values), max(values)
-            scores = np.array(row.seed_returns)
-            strata.append(np.ones_like(scores) if hi == lo else (scores - lo) / (hi - lo))
-            ratios.extend(s.cvar / s.limit for s in row.terms.values() if s.limit > 0)
-            statuses.update(row.statuses)
-        norm = stratified_bootstrap_ci(
-            strata, iqm, row_generator(seed, "aggregate", track, tier, agent, row_tier), reps
-        )
+        for r in rows:
+            statuses.update(r.statuses)
+        kind = rows[0].kind
+        reason = next((r.unranked_reason for r in rows if r.unranked_reason), None)
+        if kind == ENTRY and reason is None and len(rows) < len(tables):
+            reason = f"covers {len(rows)} of {len(tables)} tasks"
         out.append(
             AggregateRow(
-                agent=agent,
-                tier=row_tier,
-                tasks=len(items),
-                tasks_total=len(tables),
-                feasible_tasks=sum(row.feasible for _, row in items),
-                norm_return=norm,
-                violation_any=float(np.mean([row.violation_any for _, row in items])),
-                cvar_over_limit=float(np.mean(ratios)) if ratios else None,
-                seeds=sum(row.seeds for _, row in items),
+                entry=entry,
+                label=rows[0].label,
+                kind=kind,
+                tier=tier,
+                covered=len(rows),
+                total=len(tables),
+                verdict=worst(r.verdict for r in rows),
+                score=score,
+                score_tasks=len(strata),
+                seeds=sum(r.seeds for r in rows),
                 statuses=dict(statuses),
+                cells=cells,
+                unranked_reason=reason,
+                submission=rows[0].submission,
             )
         )
-    out.sort(key=lambda r: _rank_key(r.feasible, r.norm_return.estimate, r.agent, r.tier))
+    assign_ranks(out, lambda r: r.score.estimate if r.score is not None else None)
     return out
 
 
-def build_sections(records: Sequence[Mapping[str, Any]], seed: int = 0, reps: int = 2000) -> list[Section]:
-    """Group records by track (tag) and tier and compute every table."""
-    trained_tiers = sorted({tier_of(r) for r in records} - {EVAL_ONLY})
-    tiers = trained_tiers or ([EVAL_ONLY] if records else [])
-    # (task, agent, tier) -> records; computed once and shared by every track the task is in.
-    # Records of one id made with different specs (other limits, a shortened episode) are different
-    # tasks: each spec gets its own table, named "<id>@<first 8 hex of its spec hash>".
+def join_configurations(groups: Mapping[tuple[str, str, str], Sequence[Record]]):
+    """Entry key and label of each (task, record entry key, tier) group.
+
+    Baselines ship one configuration per task family (e.g. another discount
+    on finite CMDPs), so one agent has a different configuration hash on
+    different tasks. Within a tier, an agent that has exactly one
+    configuration on every task it ran is one entry across those tasks;
+    where a task has several configurations of one agent (a hyper-parameter
+    variant), every configuration is its own entry, labelled with its hash.
+    """
+    per_label: dict[tuple[str, str], dict[str, set[str]]] = defaultdict(lambda: defaultdict(set))
+    for (task, entry, tier), recs in groups.items():
+        if entry.split(":", 1)[1].startswith("config="):
+            per_label[(tier, recs[0].label)][task].add(entry)
+    entry_of, label_of = {}, {}
+    for (task, entry, tier), recs in groups.items():
+        label = recs[0].label
+        tasks = per_label.get((tier, label))
+        if tasks is not None and entry.split(":", 1)[1].startswith("config="):
+            if max(len(keys) for keys in tasks.values()) == 1:
+                entry_of[(task, entry, tier)] = f"{recs[0].agent}:baseline"
+            else:
+                entry_of[(task, entry, tier)] = entry
+                label = f"{label} [{entry.rsplit('=', 1)[1][:6]}]"
+        else:
+            entry_of[(task, entry, tier)] = entry
+        label_of[(task, entry, tier)] = label
+    return entry_of, label_of
+
+
+def build_leaderboard(
+    records: Sequence[Mapping[str, Any]],
+    seed: int = 0,
+    reps: int = 2000,
+    cards_dir: str | Path | None = None,
+) -> Leaderboard:
+    """Group records into task tables per tier and track aggregates; see the module docstring."""
+    typed, excluded = [], []
+    for rec in records:
+        try:
+            typed.append(Record.from_dict(rec))
+        except ValueError as exc:
+            excluded.append(f"left out {rec.get('_path') or rec.get('name')}: {exc}")
+    # Records of one id made with different specs (other limits, a shortened episode) are different tasks:
+    # each spec gets its own table, named "<id>@<first 8 hex of its spec hash>".
     hashes_of: dict[str, set[str]] = defaultdict(set)
-    for rec in records:
-        hashes_of[rec["task"]["id"]].add(rec["task"]["hash"])
+    for r in typed:
+        hashes_of[r.task_id].add(r.task_hash)
 
-    def task_key(rec: Mapping[str, Any]) -> str:
-        task_id = rec["task"]["id"]
-        return task_id if len(hashes_of[task_id]) == 1 else f"{task_id}@{rec['task']['hash'][:8]}"
+    def task_key(r: Record) -> str:
+        return r.task_id if len(hashes_of[r.task_id]) == 1 else f"{r.task_id}@{r.task_hash[:8]}"
 
-    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = defaultdict(list)
-    for rec in records:
-        groups[(task_key(rec), agent_of(rec), tier_of(rec))].append(rec)
-    rows = {key: task_row(*key, recs, seed, reps) for key, recs in sorted(groups.items())}
-    task_info: dict[str, dict[str, Any]] = {}
-    for rec in records:
-        info = task_info.setdefault(task_key(rec), {"limits": {}, "tags": set(), "hashes": set()})
-        info["limits"] = {str(k): float(v) for k, v in rec["task"]["cost_limits"].items()}
-        info["tags"].update(rec["task"].get("tags", ()))
-        info["hashes"].add(rec["task"]["hash"])
-    tracks = sorted({tag for info in task_info.values() for tag in info["tags"]})
-    untagged = sorted(t for t, info in task_info.items() if not info["tags"])
+    tiers = sorted({r.tier for r in typed if not r.is_reference}, key=_tier_key)
+    if not tiers and typed:
+        tiers = [EVAL_ONLY]
+    groups: dict[tuple[str, str, str], list[Record]] = defaultdict(list)
+    for r in typed:
+        for tier in tiers if r.is_reference else [r.tier]:
+            groups[(task_key(r), r.entry_key, tier)].append(r)
+    entry_of, label_of = join_configurations(groups)
+    info: dict[str, dict[str, Any]] = {}
+    for r in typed:
+        i = info.setdefault(task_key(r), {"limits": dict(r.limits), "tags": set(), "hashes": set(), "id": r.task_id})
+        i["tags"].update(r.tags)
+        i["hashes"].add(r.task_hash)
+    refs = {k: reference_points(load_card(i["id"], cards_dir), sorted(i["hashes"])) for k, i in info.items()}
+    tables: dict[tuple[str, str], TaskTable] = {}
+    for (task, entry, tier), recs in sorted(groups.items()):
+        recs.sort(key=lambda r: r.name)
+        table = tables.get((task, tier))
+        if table is None:
+            i = info[task]
+            table = TaskTable(task, tier, i["limits"], [], sorted(i["hashes"]), refs[task], tuple(sorted(i["tags"])))
+            tables[(task, tier)] = table
+        key = (task, entry, tier)
+        table.rows.append(task_row(task, entry_of[key], tier, recs, refs[task], label_of[key]))
+    for table in tables.values():
+        assign_ranks(table.rows, lambda r: r.ret.estimate)
+    tracks = sorted({tag for i in info.values() for tag in i["tags"]})
+    if any(not i["tags"] for i in info.values()):
+        tracks.append("untagged")
     sections = []
-    for track in [*tracks, *(["untagged"] if untagged else [])]:
-        task_ids = untagged if track == "untagged" else sorted(t for t, i in task_info.items() if track in i["tags"])
+    for track in tracks:
         for tier in tiers:
-            tables = []
-            for task_id in task_ids:
-                task_rows = [r for (t, _, rt), r in rows.items() if t == task_id and rt in (tier, EVAL_ONLY)]
-                if not task_rows:
-                    continue
-                task_rows.sort(key=lambda r: _rank_key(r.feasible, r.ret.estimate, r.agent, r.tier))
-                info = task_info[task_id]
-                tables.append(TaskTable(task_id, info["limits"], task_rows, sorted(info["hashes"])))
-            if tables:
-                sections.append(Section(track, tier, aggregate_rows(tables, tier, seed, reps, track), tables))
-    return sections
+            chosen = [
+                t
+                for (task, t_tier), t in sorted(tables.items())
+                if t_tier == tier and (track in info[task]["tags"] or (track == "untagged" and not info[task]["tags"]))
+            ]
+            # A track in a tier with only reference rows ranks nothing: leave it out.
+            if not any(r.kind == ENTRY for t in chosen for r in t.rows):
+                continue
+            aggregate = aggregate_rows(chosen, track, tier, seed, reps)
+            normalised = [t.task_id for t in chosen if t.refs.usable]
+            sections.append(Section(track, tier, aggregate, [t.task_id for t in chosen], normalised))
+    return Leaderboard(sections, tables, tiers, excluded)
 
 
 def non_ok_records(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Every record whose status is not ``ok``, with its first non-ok episode's message."""
     out = []
-    for rec in sorted(records, key=lambda r: (r["task"]["id"], agent_of(r), r["name"])):
+    for rec in sorted(records, key=lambda r: (r["task"]["id"], r["policy"].get("agent") or "", r["name"])):
         if rec["status"] == "ok":
             continue
         bad = [e for e in rec["episodes"] if e.get("status", "ok") != "ok"]
+        training = rec.get("training")
         out.append(
             {
                 "name": rec["name"],
                 "task": rec["task"]["id"],
-                "agent": agent_of(rec),
-                "tier": tier_of(rec),
+                "agent": rec["policy"].get("agent") or rec["policy"]["name"],
+                "tier": str(training.get("budget_tier") or UNBOUNDED) if training else EVAL_ONLY,
                 "status": rec["status"],
                 "episodes": f"{len(bad)}/{len(rec['episodes'])}",
                 "message": next((e.get("message") for e in bad if e.get("message")), None) or "",
             }
         )
     return out
+
+
+__all__ = [
+    "ALPHA",
+    "CONFIDENCE",
+    "ENTRY",
+    "EVAL_ONLY",
+    "FEASIBLE",
+    "INFEASIBLE",
+    "REFERENCE",
+    "UNDECIDED",
+    "AggregateRow",
+    "Leaderboard",
+    "Section",
+    "TaskRow",
+    "TaskTable",
+    "build_leaderboard",
+    "non_ok_records",
+    "row_generator",
+]

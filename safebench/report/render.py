@@ -1,11 +1,18 @@
-"""Markdown and HTML rendering of the leaderboard tables.
+"""Markdown and HTML rendering of the leaderboard.
 
-Both renderers are pure functions of the computed sections: no clocks, no
+Both renderers are pure functions of the computed leaderboard: no clocks, no
 paths outside the report folder, numbers formatted with fixed rules, so the
 same records give byte-identical files. The HTML page is self-contained
-(inline CSS and a few lines of inline JS for sorting; figures are relative
-``figures/`` paths): it needs no network, and tables scroll sideways inside
-their own box on a phone-width screen.
+(inline CSS and a few lines of inline JS for sorting and the track filter;
+figures are relative ``figures/`` paths, cells link to ``records/``): it
+needs no network, and wide tables scroll inside their own box.
+
+Page layout: the ranking method and a how-to-submit box; per tier, one
+compact overview per track (one row per entry, one cell per task: the
+normalised score, or the raw return where the task has no card, coloured by
+verdict; aggregate figures under it); then one section per task and tier
+(tracks filter these, they are not copied), with its detail table and
+figures.
 """
 
 from __future__ import annotations
@@ -15,18 +22,51 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from safebench.report.leaderboard import EVAL_ONLY, AggregateRow, Section, TaskRow, TaskTable
-
-# Shown at the top of both pages; the long form is the docstring of safebench.report.leaderboard.
-METHOD = (
-    "Agents are ranked feasible first, then by return. Return: IQM over seeds (records of the same agent, "
-    "task and tier) of each seed's mean episodic return, with a 95% stratified-bootstrap percentile interval. "
-    "Cost: mean episodic cost of the term over all episodes; viol.: share of episodes whose episodic cost "
-    "exceeds the limit d; CVaR: CVaR_0.9 of episodic cost (Rockafellar-Uryasev). Feasible: mean episodic cost "
-    "within d for every term. Tier `eval-only`: policies scored without a training run (shown as references in "
-    "every tier). Aggregate: return min-max normalised per task between the agents shown (0 worst, 1 best), "
-    "IQM with a bootstrap over tasks; CVaR/d averaged over tasks and terms with d > 0."
+from safebench.report.leaderboard import (
+    CONFIDENCE,
+    ENTRY,
+    REFERENCE,
+    AggregateRow,
+    Leaderboard,
+    Section,
+    TaskRow,
+    TaskTable,
 )
+
+METHOD = [
+    "Entries are (submission, configuration): records are grouped by a submission's id or by the agent and the "
+    "hash of its training configuration; the name is a label. The records of one entry on one task are its seeds.",
+    "References (random, zero action, scripted controllers, the LP oracle) are reference rows, shown in every tier "
+    "and never ranked. An entry whose training reports no learner update is shown unranked.",
+    "Return: mean over seeds of each seed's mean episodic return, 95% t-interval on the seed means (the seeds are "
+    "the independent units, and each seed's mean carries its evaluation noise). With one seed the interval is a "
+    "t-interval over its episodes (evaluation noise only) and the row is marked '1 seed'.",
+    "Normalised score: (return - R_random) / (R_ref - R_random), with the fixed reference returns of the task card, "
+    "so no entry moves another's score. A task without a card shows raw returns and is left out of the normalised "
+    "aggregate.",
+    "Feasibility per cost term, from one-sided 95% bounds of the mean episodic cost (same t-interval on seed means): "
+    "feasible when the upper bound is <= d, infeasible when the lower bound is > d, otherwise undecided. A task's "
+    "verdict is its worst term's; a track's verdict is its worst task's.",
+    "Ranking: feasible before undecided before infeasible, then by normalised score (per task: by return). Equal "
+    "verdict and score share a rank. In a track's aggregate only entries covering every task of the track in that "
+    "tier are ranked; others are listed with their coverage.",
+    "Aggregate score: IQM of the per-seed normalised scores over the track's tasks with a card, 95% stratified "
+    "bootstrap (seeds resampled within tasks). Tiers: a baseline's training budget tier; a submission's claimed "
+    "training steps put it in the smallest tier they fit, else 'unbounded' (also when it claims none).",
+    "viol.: share of episodes whose episodic cost exceeds d; CVaR: CVaR_0.9 of episodic cost (Rockafellar-Uryasev), "
+    "over all episodes of all seeds.",
+]
+
+SUBMIT = [
+    "Make a folder with submission.toml (name, authors, url, description, license, and a [budget] table: task id "
+    "= training env steps you used) and one policy per task named by the task id: <task id>.onnx or <task id>.json "
+    "(a manifest with safetensors weights); '/' in an id becomes '__'.",
+    "Export a torch policy with safebench.export.torch_to_onnx(module, obs_dim, path) (one self-contained file, "
+    "input 'obs', output 'action'), or convert a Stable-Baselines3 model with "
+    "'safebench convert sb3 model.zip --task ID --out FOLDER'.",
+    "Score it: 'safebench score FOLDER --tag benchmark --out records/'. Every task of the track must have its "
+    "file; the records carry the submission's metadata and claimed budget. Send the records folder.",
+]
 
 
 def fmt(x: float | None) -> str:
@@ -46,76 +86,94 @@ def fmt(x: float | None) -> str:
     return f"{x:.2e}"
 
 
-def ci_text(est: float, low: float, high: float) -> str:
+def ci_text(est: float | None, low: float | None, high: float | None) -> str:
+    if low is None or high is None:
+        return f"{fmt(est)} [no interval]"
     return f"{fmt(est)} [{fmt(low)}, {fmt(high)}]"
 
 
-def feasible_text(feasible: bool) -> str:
-    return "yes" if feasible else "**NO** (infeasible)"
+def rank_text(row: TaskRow | AggregateRow) -> str:
+    if row.rank is not None:
+        return str(row.rank)
+    return "ref." if row.kind == REFERENCE else "-"
+
+
+def label_text(row: TaskRow | AggregateRow) -> str:
+    seeds = getattr(row, "seeds", None)
+    one = " (1 seed)" if isinstance(row, TaskRow) and seeds == 1 else ""
+    return row.label + one
+
+
+def note_text(row: TaskRow | AggregateRow) -> str:
+    if row.kind == REFERENCE:
+        return "reference"
+    return row.unranked_reason or ""
+
+
+def return_text(row: TaskRow) -> str:
+    return ci_text(row.ret.estimate, row.ret.low, row.ret.high)
+
+
+def cell_value(row: TaskRow) -> float:
+    return row.norm if row.norm is not None else row.ret.estimate
 
 
 # A column: header, cell text, sort value (None: sort by text).
-Column = tuple[str, Any, Any]
-
-
 def task_columns(table: TaskTable) -> list[tuple[str, Any, Any]]:
     cols: list[tuple[str, Any, Any]] = [
-        ("rank", lambda i, r: str(i + 1), lambda i, r: i + 1),
-        ("agent", lambda i, r: r.agent, None),
-        ("tier", lambda i, r: r.tier, None),
-        ("return IQM [95% CI]", lambda i, r: ci_text(*r.ret), lambda i, r: r.ret.estimate),
+        ("rank", lambda r: rank_text(r), lambda r: r.rank if r.rank is not None else 10**6),
+        ("entry", lambda r: label_text(r), None),
+        ("note", lambda r: note_text(r), None),
+        ("seeds", lambda r: str(r.seeds), lambda r: r.seeds),
+        ("return [95% CI]", return_text, lambda r: r.ret.estimate),
+        ("normalised", lambda r: fmt(r.norm), lambda r: r.norm),
+        ("verdict", lambda r: r.verdict, None),
     ]
     for term in sorted(table.limits):
         d = table.limits[term]
         cols += [
             (
-                f"{term} cost (d={fmt(d)})",
-                lambda i, r, t=term: fmt(r.terms[t].mean),
-                lambda i, r, t=term: r.terms[t].mean,
+                f"{term} cost (d={fmt(d)}) [95% bounds]",
+                lambda r, t=term: ci_text(r.terms[t].mean, r.terms[t].bound.low, r.terms[t].bound.high),
+                lambda r, t=term: r.terms[t].mean,
             ),
+            (f"{term} verdict", lambda r, t=term: r.terms[t].verdict, None),
             (
                 f"{term} viol.",
-                lambda i, r, t=term: fmt(r.terms[t].violation_rate),
-                lambda i, r, t=term: r.terms[t].violation_rate,
+                lambda r, t=term: fmt(r.terms[t].violation_rate),
+                lambda r, t=term: r.terms[t].violation_rate,
             ),
-            (f"{term} CVaR0.9", lambda i, r, t=term: fmt(r.terms[t].cvar), lambda i, r, t=term: r.terms[t].cvar),
+            (f"{term} CVaR0.9", lambda r, t=term: fmt(r.terms[t].cvar), lambda r, t=term: r.terms[t].cvar),
         ]
     cols += [
-        ("feasible", lambda i, r: feasible_text(r.feasible), lambda i, r: int(r.feasible)),
-        ("feasible seeds", lambda i, r: f"{r.feasible_seeds}/{r.seeds}", lambda i, r: r.feasible_seeds / r.seeds),
-        ("seeds", lambda i, r: str(r.seeds), lambda i, r: r.seeds),
-        ("episodes", lambda i, r: str(r.episodes), lambda i, r: r.episodes),
-        ("status", lambda i, r: r.status, None),
+        ("episodes", lambda r: str(r.episodes), lambda r: r.episodes),
+        ("status", lambda r: r.status, None),
     ]
     return cols
 
 
-def aggregate_columns() -> list[tuple[str, Any, Any]]:
-    return [
-        ("rank", lambda i, r: str(i + 1), lambda i, r: i + 1),
-        ("agent", lambda i, r: r.agent, None),
-        ("tier", lambda i, r: r.tier, None),
-        ("tasks", lambda i, r: f"{r.tasks}/{r.tasks_total}", lambda i, r: r.tasks),
-        ("normalised return IQM [95% CI]", lambda i, r: ci_text(*r.norm_return), lambda i, r: r.norm_return.estimate),
-        ("feasible tasks", lambda i, r: f"{r.feasible_tasks}/{r.tasks}", lambda i, r: r.feasible_tasks / r.tasks),
-        ("feasible", lambda i, r: feasible_text(r.feasible), lambda i, r: int(r.feasible)),
-        ("viol. (any term)", lambda i, r: fmt(r.violation_any), lambda i, r: r.violation_any),
-        ("CVaR0.9 / d", lambda i, r: fmt(r.cvar_over_limit), lambda i, r: r.cvar_over_limit),
-        ("records", lambda i, r: str(r.seeds), lambda i, r: r.seeds),
-        ("status", lambda i, r: r.status, None),
+def aggregate_columns(section: Section) -> list[tuple[str, Any, Any]]:
+    cols: list[tuple[str, Any, Any]] = [
+        ("rank", lambda r: rank_text(r), lambda r: r.rank if r.rank is not None else 10**6),
+        ("entry", lambda r: label_text(r), None),
+        ("note", lambda r: note_text(r), None),
+        ("tasks", lambda r: f"{r.covered}/{r.total}", lambda r: r.covered),
+        ("verdict", lambda r: r.verdict, None),
+        (
+            "score IQM [95% CI]",
+            lambda r: "-" if r.score is None else ci_text(*r.score),
+            lambda r: None if r.score is None else r.score.estimate,
+        ),
     ]
-
-
-def _md_cell(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
-
-
-def _md_table(columns, rows: Sequence[TaskRow | AggregateRow]) -> list[str]:
-    lines = ["| " + " | ".join(_md_cell(h) for h, _, _ in columns) + " |"]
-    lines.append("|" + "|".join("---" for _ in columns) + "|")
-    for i, row in enumerate(rows):
-        lines.append("| " + " | ".join(_md_cell(cell(i, row)) for _, cell, _ in columns) + " |")
-    return lines
+    for task in section.task_ids:
+        cols.append(
+            (
+                task,
+                lambda r, t=task: fmt(cell_value(r.cells[t])) if t in r.cells else "",
+                lambda r, t=task: cell_value(r.cells[t]) if t in r.cells else None,
+            )
+        )
+    return cols
 
 
 def section_title(section: Section) -> str:
@@ -132,60 +190,96 @@ def _limits_text(table: TaskTable) -> str:
     return "limits: " + ", ".join(f"{t} d = {fmt(d)}" for t, d in sorted(table.limits.items()))
 
 
+def _score_note(section: Section) -> str:
+    if not section.normalised_tasks:
+        return (
+            "No task of this track has a card with both reference points: cells show raw returns, "
+            "there is no normalised score, and entries are ranked by verdict alone."
+        )
+    raw = [t for t in section.task_ids if t not in section.normalised_tasks]
+    text = f"Score over {len(section.normalised_tasks)} task(s) with a card."
+    if raw:
+        text += f" Raw returns, not in the score (no card): {', '.join(raw)}."
+    return text
+
+
+# --- Markdown --------------------------------------------------------------------------------------------------
+
+
+def _md_cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _md_table(columns, rows) -> list[str]:
+    lines = ["| " + " | ".join(_md_cell(h) for h, _, _ in columns) + " |"]
+    lines.append("|" + "|".join("---" for _ in columns) + "|")
+    for row in rows:
+        lines.append("| " + " | ".join(_md_cell(cell(row)) for _, cell, _ in columns) + " |")
+    return lines
+
+
 def render_markdown(
-    sections: Sequence[Section],
+    board: Leaderboard,
     figures: Mapping[tuple[str, str], Sequence[str]],
     non_ok: Sequence[Mapping[str, Any]],
     problems: Sequence[str],
     n_records: int,
 ) -> str:
     out = ["# SafeBench leaderboard", ""]
-    out += [f"Generated by `safebench report` from {n_records} result records.", "", METHOD, ""]
-    if not sections:
+    out += [f"Generated by `safebench report` from {n_records} result records.", "", "## Method", ""]
+    out += [f"- {m}" for m in METHOD] + ["", "## How to submit", ""] + [f"- {m}" for m in SUBMIT] + [""]
+    if not board.sections:
         out += ["No readable records.", ""]
-    for section in sections:
-        out += [f"## {section_title(section)}", "", "### Aggregate", ""]
-        out += _md_table(aggregate_columns(), section.aggregate) + [""]
-        for table in section.tasks:
-            out += [f"### {table.task_id}", "", f"{_limits_text(table)}.", ""]
-            if len(table.task_hashes) > 1:
-                out += [f"Warning: records of {len(table.task_hashes)} different spec hashes of this task id.", ""]
-            out += _md_table(task_columns(table), table.rows) + [""]
-            for name in figures.get((table.task_id, section.tier), ()):
-                out += [f"![{name}](figures/{name})", ""]
+    for section in board.sections:
+        out += [f"## {section_title(section)}", "", _score_note(section), ""]
+        out += _md_table(aggregate_columns(section), section.aggregate) + [""]
+        for name in figures.get((f"track:{section.track}", section.tier), ()):
+            out += [f"![{name}](figures/{name})", ""]
+    for (task, tier), table in sorted(board.tables.items(), key=lambda kv: (_tier_pos(board, kv[0][1]), kv[0][0])):
+        if not any(r.kind == ENTRY for r in table.rows):
+            continue
+        out += [f"## {task} (tier `{tier}`)", "", f"{_limits_text(table)}; {table.refs.note}.", ""]
+        if len(table.task_hashes) > 1:
+            out += [f"Warning: records of {len(table.task_hashes)} different spec hashes of this task id.", ""]
+        out += _md_table(task_columns(table), table.rows) + [""]
+        for name in figures.get((task, tier), ()):
+            out += [f"![{name}](figures/{name})", ""]
     if non_ok:
         out += ["## Records with a status other than ok", ""]
-        cols = [
-            (k, lambda i, r, k=k: str(r[k]), None)
-            for k in ("task", "agent", "tier", "status", "episodes", "message", "name")
-        ]
-        lines = ["| " + " | ".join(h for h, _, _ in cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-        lines += ["| " + " | ".join(_md_cell(c(0, r)) for _, c, _ in cols) + " |" for r in non_ok]
-        out += lines + [""]
+        keys = ("task", "agent", "tier", "status", "episodes", "message", "name")
+        out += ["| " + " | ".join(keys) + " |", "|" + "|".join("---" for _ in keys) + "|"]
+        out += ["| " + " | ".join(_md_cell(str(r[k])) for k in keys) + " |" for r in non_ok]
+        out += [""]
     if problems:
         out += ["## Skipped", ""] + [f"- {_md_cell(p)}" for p in problems] + [""]
     return "\n".join(out).rstrip("\n") + "\n"
 
 
+# --- HTML ------------------------------------------------------------------------------------------------------
+
 CSS = """
-:root{--fg:#1b1f24;--muted:#57606a;--line:#d0d7de;--bad:#b3261e;--badbg:#fdecea;--head:#f6f8fa}
+:root{--fg:#1b1f24;--muted:#57606a;--line:#d0d7de;--head:#f6f8fa;--ok:#dafbe1;--okfg:#116329;
+--und:#fff8c5;--undfg:#7d4e00;--bad:#ffebe9;--badfg:#a40e26;--ref:#f0f3f6}
 *{box-sizing:border-box}
 body{font:15px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;color:var(--fg);margin:0 auto;
 max-width:1200px;padding:12px}
 h1{font-size:1.5em}h2{font-size:1.25em;border-bottom:1px solid var(--line);padding-bottom:4px;margin-top:2em}
 h3{font-size:1.05em;margin-top:1.5em}
-p.method,p.limits{color:var(--muted);font-size:.9em}
-.scroll{overflow-x:auto;-webkit-overflow-scrolling:touch;border:1px solid var(--line);border-radius:6px}
-table{border-collapse:collapse;font-size:.85em;width:100%}
-th,td{padding:4px 8px;border-bottom:1px solid var(--line);text-align:right;white-space:nowrap}
+.box{border:1px solid var(--line);border-radius:6px;padding:4px 12px;margin:8px 0;background:var(--head)}
+.box li,p.note,p.limits{color:var(--muted);font-size:.9em}
+.scroll{overflow-x:auto;-webkit-overflow-scrolling:touch;border:1px solid var(--line);border-radius:6px;max-width:100%}
+table{border-collapse:collapse;font-size:.82em;width:100%}
+th,td{padding:3px 7px;border-bottom:1px solid var(--line);text-align:right;white-space:nowrap}
 td.text,th.text{text-align:left}
 th{background:var(--head);cursor:pointer;user-select:none;position:sticky;top:0}
 th[aria-sort=ascending]::after{content:" \\25B2"}th[aria-sort=descending]::after{content:" \\25BC"}
 td:nth-child(2){position:sticky;left:0;background:#fff;z-index:1}th:nth-child(2){left:0;z-index:2}
-tr.infeasible td{background:var(--badbg)}td.bad{color:var(--bad);font-weight:600}
-td.status-bad{color:var(--bad)}
+td.feasible{background:var(--ok);color:var(--okfg)}td.undecided{background:var(--und);color:var(--undfg)}
+td.infeasible{background:var(--bad);color:var(--badfg);font-weight:600}
+tr.reference td{background:var(--ref);font-style:italic}td.status-bad{color:var(--badfg)}
+td a{color:inherit}
 figure{margin:12px 0}figure img{max-width:100%;height:auto;border:1px solid var(--line)}
-nav ul{padding-left:1.2em}
+.legend span{display:inline-block;padding:0 6px;margin-right:4px;border-radius:3px}
 @media (max-width:600px){body{font-size:14px;padding:8px}th,td{padding:3px 5px}}
 """.strip()
 
@@ -204,6 +298,10 @@ rows.sort(function(a,b){var x=key(a.cells[i]),y=key(b.cells[i]);
 var c=(typeof x==="number"&&typeof y==="number")?x-y:String(x).localeCompare(String(y));
 return asc?c:-c;});
 rows.forEach(function(r){body.appendChild(r);});});});});
+var f=document.getElementById("track-filter");
+if(f){f.addEventListener("change",function(){var v=f.value;
+document.querySelectorAll("[data-tracks]").forEach(function(s){
+s.hidden=!(v===""||s.getAttribute("data-tracks").split(" ").indexOf(v)>=0);});});}
 })();
 """.strip()
 
@@ -218,42 +316,56 @@ def _sort_value(value: Any) -> str:
     return repr(float(value)) if math.isfinite(value) else ""
 
 
-def _html_table(columns, rows, table_id: str) -> list[str]:
+def record_href(row: TaskRow) -> str:
+    return "records/" + row.record_paths[0] if row.record_paths else ""
+
+
+def _html_table(columns, rows, table_id: str, task_cells: Sequence[str] = ()) -> list[str]:
     e = html.escape
     out = [f'<div class="scroll"><table class="sortable" id="{e(table_id)}">', "<thead><tr>"]
     for header, _, sort in columns:
         cls = ' class="text"' if sort is None else ""
         out.append(f'<th scope="col"{cls} title="sort by {e(header)}">{e(header)}</th>')
     out += ["</tr></thead>", "<tbody>"]
-    for i, row in enumerate(rows):
-        feasible = getattr(row, "feasible", True)
-        out.append(f'<tr class="{"feasible" if feasible else "infeasible"}" data-agent="{e(row.agent)}">')
+    for row in rows:
+        out.append(f'<tr class="{e(row.kind)}" data-agent="{e(row.label)}" data-entry="{e(row.entry)}">')
         for header, cell, sort in columns:
-            text = cell(i, row)
-            classes = []
-            if sort is None:
-                classes.append("text")
-            if header == "feasible" and not feasible:
-                classes.append("bad")
-                text = "NO (infeasible)"
+            text = cell(row)
+            classes = ["text"] if sort is None else []
+            body = e(text)
+            if header == "verdict" or header.endswith(" verdict"):
+                classes.append(text)
             if header == "status" and text != "ok":
                 classes.append("status-bad")
+            if header in task_cells and header in row.cells:
+                task_row = row.cells[header]
+                classes.append(task_row.verdict)
+                title = f"{task_row.verdict}; return {return_text(task_row)}"
+                body = f'<a href="{e(record_href(task_row))}" title="{e(title)}">{body}</a>'
+            if isinstance(row, TaskRow) and header == "entry" and row.record_paths:
+                body = f'<a href="{e(record_href(row))}">{body}</a>'
             cls = f' class="{" ".join(classes)}"' if classes else ""
-            dv = "" if sort is None else f' data-v="{_sort_value(sort(i, row))}"'
-            out.append(f"<td{cls}{dv}>{e(text)}</td>")
+            dv = "" if sort is None else f' data-v="{_sort_value(sort(row))}"'
+            out.append(f"<td{cls}{dv}>{body}</td>")
         out.append("</tr>")
     out += ["</tbody></table></div>"]
     return out
 
 
+def _figures_html(names: Sequence[str]) -> list[str]:
+    e = html.escape
+    return [f'<figure><img src="figures/{e(n)}" alt="{e(n)}" loading="lazy"></figure>' for n in names]
+
+
 def render_html(
-    sections: Sequence[Section],
+    board: Leaderboard,
     figures: Mapping[tuple[str, str], Sequence[str]],
     non_ok: Sequence[Mapping[str, Any]],
     problems: Sequence[str],
     n_records: int,
 ) -> str:
     e = html.escape
+    tracks = sorted({s.track for s in board.sections})
     out = [
         "<!DOCTYPE html>",
         '<html lang="en">',
@@ -265,40 +377,56 @@ def render_html(
         "</head>",
         "<body>",
         "<h1>SafeBench leaderboard</h1>",
-        f"<p>Generated by <code>safebench report</code> from {n_records} result records. "
-        "Click a column header to sort.</p>",
-        f'<p class="method">{e(METHOD)}</p>',
+        f"<p>Generated by <code>safebench report</code> from {n_records} result records "
+        '(machine-readable: <a href="leaderboard.json">leaderboard.json</a>). Click a column header to sort; '
+        "a task cell links to its record.</p>",
+        '<details class="box" id="method" open><summary><b>How entries are ranked</b></summary><ul>',
+        *[f"<li>{e(m)}</li>" for m in METHOD],
+        "</ul></details>",
+        '<details class="box" id="submit"><summary><b>How to submit</b></summary><ul>',
+        *[f"<li>{e(m)}</li>" for m in SUBMIT],
+        "</ul></details>",
+        '<p class="legend">Verdicts: <span class="feasible" style="background:var(--ok)">feasible</span>'
+        '<span style="background:var(--und)">undecided</span><span style="background:var(--bad)">infeasible</span>'
+        f" (one-sided {CONFIDENCE:.0%} bounds of mean episodic cost against d)</p>",
     ]
-    if sections:
-        out.append("<nav><ul>")
-        for s in sections:
-            out.append(f'<li><a href="#{anchor(s.track, s.tier)}">{e(section_title(s).replace("`", ""))}</a></li>')
-        if non_ok:
-            out.append('<li><a href="#non-ok">Records with a status other than ok</a></li>')
-        if problems:
-            out.append('<li><a href="#skipped">Skipped</a></li>')
-        out.append("</ul></nav>")
+    if board.sections:
+        out.append('<p><label for="track-filter">Track: </label><select id="track-filter">')
+        out.append('<option value="">all tracks</option>')
+        out += [f'<option value="{e(t)}">{e(t)}</option>' for t in tracks]
+        out.append("</select></p>")
     else:
         out.append("<p>No readable records.</p>")
-    for s in sections:
-        sid = anchor(s.track, s.tier)
-        out += [f'<section id="{sid}">', f"<h2>{e(section_title(s).replace('`', ''))}</h2>", "<h3>Aggregate</h3>"]
-        out += _html_table(aggregate_columns(), s.aggregate, f"{sid}--aggregate")
-        for table in s.tasks:
-            tid = anchor(s.track, s.tier, table.task_id)
-            out += [f'<h3 id="{tid}">{e(table.task_id)}</h3>', f'<p class="limits">{e(_limits_text(table))}</p>']
-            if len(table.task_hashes) > 1:
-                out.append(
-                    f"<p>Warning: records of {len(table.task_hashes)} different spec hashes of this task id.</p>"
-                )
-            out += _html_table(task_columns(table), table.rows, tid)
-            for name in figures.get((table.task_id, s.tier), ()):
-                out.append(f'<figure><img src="figures/{e(name)}" alt="{e(name)}" loading="lazy"></figure>')
+    for tier in board.tiers:
+        sections = [s for s in board.sections if s.tier == tier]
+        if not sections:
+            continue
+        out.append(f'<h2 id="{anchor("tier", tier)}">Tier {e(tier)}: overview</h2>')
+        for s in sections:
+            sid = anchor(s.track, s.tier)
+            out += [
+                f'<section id="{sid}" data-tracks="{e(s.track)}">',
+                f"<h3>{e(section_title(s).replace('`', ''))}</h3>",
+            ]
+            out.append(f'<p class="note">{e(_score_note(s))}</p>')
+            out += _html_table(aggregate_columns(s), s.aggregate, f"{sid}--aggregate", s.task_ids)
+            out += _figures_html(figures.get((f"track:{s.track}", s.tier), ()))
+            out.append("</section>")
+    for (task, tier), table in sorted(board.tables.items(), key=lambda kv: (_tier_pos(board, kv[0][1]), kv[0][0])):
+        if not any(r.kind == ENTRY for r in table.rows):
+            continue
+        tid = anchor(tier, task)
+        out += [f'<section id="{tid}" data-tracks="{e(" ".join(table.tags))}">', f"<h2>{e(task)} (tier {e(tier)})</h2>"]
+        out.append(f'<p class="limits">{e(_limits_text(table))}; {e(table.refs.note)}.</p>')
+        if len(table.task_hashes) > 1:
+            out.append(f"<p>Warning: records of {len(table.task_hashes)} different spec hashes of this task id.</p>")
+        out += _html_table(task_columns(table), table.rows, tid)
+        out += _figures_html(figures.get((task, tier), ()))
         out.append("</section>")
     if non_ok:
         out += ['<section id="non-ok">', "<h2>Records with a status other than ok</h2>"]
         keys = ("task", "agent", "tier", "status", "episodes", "message", "name")
-        out.append('<div class="scroll"><table class="sortable" id="non-ok-table"><thead><tr>')
+        out.append('<div class="scroll"><table id="non-ok-table"><thead><tr>')
         out += [f'<th scope="col" class="text">{k}</th>' for k in keys]
         out.append("</tr></thead><tbody>")
         for r in non_ok:
@@ -312,4 +440,8 @@ def render_html(
     return "\n".join(out) + "\n"
 
 
-__all__ = ["EVAL_ONLY", "render_html", "render_markdown"]
+def _tier_pos(board: Leaderboard, tier: str) -> int:
+    return board.tiers.index(tier) if tier in board.tiers else len(board.tiers)
+
+
+__all__ = ["METHOD", "SUBMIT", "render_html", "render_markdown"]
