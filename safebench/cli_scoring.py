@@ -8,6 +8,17 @@ and per cost term its limit d, mean episodic cost, violation rate, CVaR_0.9
 and feasibility (mean <= d). A refused submission prints its one-line reason
 and exits with status 2.
 
+``safebench score BUNDLE --tag T`` scores a submission bundle (a folder with
+``submission.toml`` and one policy file per task, :mod:`safebench.submission`)
+on every task of the track it has a file for; each record carries the
+bundle's metadata and the tier of its claimed budget. Tasks of the track the
+bundle has no file for are listed (the entry is then shown unranked, with its
+coverage).
+
+``safebench convert sb3 MODEL.zip --task ID --out DIR`` turns a
+Stable-Baselines3 model into a manifest + safetensors submission, on the
+submitter's machine (:mod:`safebench.convert`).
+
 ``safebench export CHECKPOINT --format onnx|manifest --out PATH`` reads a
 training checkpoint (``<stem>.json`` + ``<stem>.safetensors``, see
 :mod:`safebench.policy.architectures`) and writes the submission.
@@ -64,7 +75,11 @@ def _summary_table(records: list[dict]) -> Table:
 
 
 def score_cmd(
-    path: str = typer.Argument(..., help="Submission: .onnx, manifest .json, random|zero|scripted, or module:factory."),
+    path: str = typer.Argument(
+        ...,
+        help="Submission: a bundle folder (submission.toml), .onnx, manifest .json, random|zero|scripted, "
+        "or module:factory.",
+    ),
     task: str = typer.Option(None, "--task", help="Task id to score on."),
     tag: str = typer.Option(None, "--tag", help="Score on every task with this tag (track)."),
     episodes: int = typer.Option(None, "--episodes", "-n", min=1, help="Episodes (default: the task's eval_episodes)."),
@@ -89,16 +104,29 @@ def score_cmd(
     if not tasks:
         _fail(f"no task has tag {tag!r}")
     console = Console()  # made per call so that COLUMNS and redirection are read when the command runs
+    from safebench import submission
+
+    bundle, sources, missing = None, {t.id: path for t in tasks}, []
+    if submission.is_bundle(path):
+        try:
+            bundle = submission.load_bundle(path)
+        except submission.BundleError as exc:
+            _fail(str(exc))
+        sources = {t.id: str(bundle.policy_for(t.id)) for t in tasks if bundle.policy_for(t.id) is not None}
+        missing = [t.id for t in tasks if t.id not in sources]
+        if not sources:
+            _fail(f"{path}: the bundle has no policy file for any of the {len(tasks)} task(s) asked for")
+        tasks = [t for t in tasks if t.id in sources]
     records, refused = [], []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True) as progress:
         for t in tasks:
             scored = task_for(t, max_steps)
             n = episodes or scored.eval_episodes
-            bar = progress.add_task(f"{t.id} [{Path(path).name}]", total=n * scored.max_episode_steps)
+            bar = progress.add_task(f"{t.id} [{Path(sources[t.id]).name}]", total=n * scored.max_episode_steps)
             try:
                 record = evaluate(
-                    path,
+                    sources[t.id],
                     t,
                     root_seed=seed,
                     episodes=episodes,
@@ -106,6 +134,8 @@ def score_cmd(
                     out_dir=out,
                     max_episode_steps=max_steps,
                     on_steps=lambda k, bar=bar: progress.advance(bar, k),
+                    agent=None if bundle is None else bundle.name,
+                    training=None if bundle is None else submission.training_block(bundle, scored),
                 )
             except PolicyRefused as exc:
                 refused.append(str(exc))
@@ -117,6 +147,21 @@ def score_cmd(
         console.print(_summary_table(records))
         for rec in records:
             console.print(f"record {out / (rec['name'] + '.json')}", highlight=False, soft_wrap=True)
+    if bundle is not None:
+        tiers = sorted({rec["training"]["budget_tier"] for rec in records})
+        console.print(
+            f"submission {bundle.name!r} (id {bundle.id}): {len(records)} of {len(records) + len(missing)} task(s) "
+            f"scored, tier(s) {', '.join(tiers) or '-'}",
+            highlight=False,
+            soft_wrap=True,
+        )
+        if missing:
+            Console(stderr=True).print(
+                "[yellow]not covered[/yellow] (no <task id>.onnx/.json in the bundle; the entry is listed unranked): "
+                + ", ".join(missing),
+                highlight=False,
+                soft_wrap=True,
+            )
     if refused:
         # One line per refused task; a single-task refusal is the whole output.
         for message in dict.fromkeys(refused):
@@ -153,6 +198,31 @@ def export_cmd(
         console.print(f"wrote {p}", highlight=False)
 
 
+def convert_sb3_cmd(
+    model: Path = typer.Argument(..., help="A Stable-Baselines3 PPO or A2C model .zip (yours: SB3 unpickles it)."),
+    task: str = typer.Option(..., "--task", help="Task id the model was trained on."),
+    out: Path = typer.Option(..., "--out", "-o", help="Bundle folder to write <task id>.json + .safetensors into."),
+    algo: str = typer.Option("auto", "--algo", help="ppo | a2c | auto"),
+) -> None:
+    """Convert an SB3 model into a manifest + safetensors submission with the same deterministic actions."""
+    from safebench.convert import ConvertError, convert_sb3
+    from safebench.registry import RegistryError
+
+    try:
+        paths = convert_sb3(model, task, out, algo=algo)
+    except (ConvertError, RegistryError) as exc:
+        _fail(str(exc))
+    except ImportError as exc:
+        _fail(f"the converter needs stable-baselines3 on this machine ({exc}); pip install stable-baselines3")
+    for p in paths:
+        Console().print(f"wrote {p}", highlight=False)
+
+
 def register(app: typer.Typer) -> None:
     app.command("score")(score_cmd)
     app.command("export")(export_cmd)
+    convert = typer.Typer(
+        help="Convert a model from another library into a SafeBench submission.", no_args_is_help=True
+    )
+    convert.command("sb3")(convert_sb3_cmd)
+    app.add_typer(convert, name="convert")

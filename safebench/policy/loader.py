@@ -16,8 +16,8 @@ because they are data and run no code of the submitter's:
   per step are then bounded by the file, though not timed: a graph built to
   be slow can take seconds per step (a sandboxed policy would be stopped at
   its deadline). The graph takes ``obs`` ``[batch, obs_dim]`` float32 (batch
-  1 or symbolic; a 1-D input is accepted too) and its first output is the
-  action. It runs in-process on onnxruntime's CPU provider with one intra-op
+  1 or symbolic; a 1-D input is accepted too) and its output named
+  ``action`` (else its first output) is the action. It runs in-process on onnxruntime's CPU provider with one intra-op
   and one inter-op thread.
 * **manifest** (``.json`` + ``.safetensors``): see
   :mod:`safebench.policy.architectures` for the layout. The manifest's
@@ -206,7 +206,7 @@ def _walk_graph(graph, path: Path):
 def _static_size_check(model, path: Path) -> list[int]:
     """Refuse a graph whose shapes are not static with batch 1, or whose tensors are too large in total.
 
-    Returns the shape of the first output with batch 1.
+    Returns the shape of the action output (:func:`_action_output`) with batch 1.
     """
     import onnx
 
@@ -236,8 +236,13 @@ def _static_size_check(model, path: Path) -> list[int]:
         total += int(np.prod(dims, dtype=np.int64))
     if total > MAX_ONNX_ELEMENTS:
         raise PolicyRefused(f"{path}: ONNX graph computes {total} intermediate elements, more than {MAX_ONNX_ELEMENTS}")
-    out = inferred.graph.output[0].type.tensor_type.shape.dim
+    out = inferred.graph.output[_action_output([o.name for o in inferred.graph.output])].type.tensor_type.shape.dim
     return [d.dim_value for d in out]
+
+
+def _action_output(names: list[str]) -> int:
+    """Index of the output named ``action`` (as ``safebench.export`` writes it), else of the first output."""
+    return names.index("action") if "action" in names else 0
 
 
 class OnnxPolicy:
@@ -247,7 +252,8 @@ class OnnxPolicy:
         self.session, self.codec = session, codec
         inp = session.get_inputs()[0]
         self.input_name, self.rank = inp.name, len(inp.shape)
-        self.output_name = session.get_outputs()[0].name
+        outputs = [o.name for o in session.get_outputs()]
+        self.output_name = outputs[_action_output(outputs)]
 
     def reset(self) -> None:
         pass

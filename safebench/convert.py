@@ -1,0 +1,177 @@
+"""Converting a Stable-Baselines3 model into a manifest + safetensors submission.
+
+This runs on the submitter's machine, on the submitter's own file: it loads
+the SB3 ``.zip`` with SB3 itself (which unpickles parts of it — that is why
+the *scorer* refuses such files and only ever reads the converted manifest
+and safetensors). Supported: ``PPO`` and ``A2C`` with an MLP
+``ActorCriticPolicy`` (``MlpPolicy``; tanh, ReLU or ELU activations) on a
+Box or Discrete observation and a Box or Discrete action space.
+
+The deterministic action of such a policy is the action net's output on the
+policy branch of the MLP extractor, clipped to the action box (``[-1, 1]``
+on every SafeBench task), or the argmax of its logits for a Discrete action:
+exactly the ``mlp`` architecture with ``output = "clip"`` (or ``"logits"``)
+of :mod:`safebench.policy.architectures`. After writing, the converter
+checks on sampled observations that the manifest network gives SB3's
+``predict(obs, deterministic=True)`` actions, and refuses otherwise.
+
+Observation normalisation by ``VecNormalize`` lives outside the model zip
+(in its own pickle); pass its statistics with ``obs_mean``/``obs_std``/``clip``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHECK_SAMPLES = 256
+
+
+class ConvertError(ValueError):
+    """The model cannot be converted; the message says why."""
+
+
+def _activation_name(fn) -> str:
+    import torch.nn as nn
+
+    for name, cls in (("tanh", nn.Tanh), ("relu", nn.ReLU), ("elu", nn.ELU)):
+        if fn is cls or isinstance(fn, cls):
+            return name
+    raise ConvertError(f"activation {fn!r} is not one of tanh, relu, elu")
+
+
+def _linear_layers(seq) -> list:
+    import torch.nn as nn
+
+    layers = [m for m in seq if isinstance(m, nn.Linear)]
+    others = [m for m in seq if not isinstance(m, nn.Linear | nn.Tanh | nn.ReLU | nn.ELU)]
+    if others:
+        raise ConvertError(f"the policy network has layers other than Linear and an activation: {others}")
+    return layers
+
+
+def load_sb3(model_path: str | os.PathLike, algo: str = "auto"):
+    """Load an SB3 PPO or A2C model on the CPU (SB3 unpickles it: run this on your own files only)."""
+    from stable_baselines3 import A2C, PPO
+
+    classes = {"ppo": [PPO], "a2c": [A2C], "auto": [PPO, A2C]}
+    if algo not in classes:
+        raise ConvertError(f"algo must be one of {sorted(classes)}, got {algo!r}")
+    errors = []
+    for cls in classes[algo]:
+        try:
+            return cls.load(str(model_path), device="cpu")
+        except Exception as exc:  # SB3 raises many types for a zip of another algorithm
+            errors.append(f"{cls.__name__}: {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}")
+    raise ConvertError(f"{model_path}: not a loadable SB3 PPO/A2C model ({'; '.join(errors)})")
+
+
+def sb3_state(model) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(architecture, state dict of the ``mlp`` network) of an SB3 actor-critic policy."""
+    import gymnasium as gym
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    from safebench.policy.architectures import flat_dim
+
+    policy = model.policy
+    if not isinstance(policy, ActorCriticPolicy) or not isinstance(policy.pi_features_extractor, FlattenExtractor):
+        raise ConvertError(f"only MLP actor-critic policies (MlpPolicy) are supported, got {type(policy).__name__}")
+    hidden = _linear_layers(policy.mlp_extractor.policy_net)
+    head = policy.action_net
+    action_space = model.action_space
+    discrete = isinstance(action_space, gym.spaces.Discrete)
+    if not discrete and not isinstance(action_space, gym.spaces.Box):
+        raise ConvertError(f"action space {action_space} is neither Box nor Discrete")
+    if getattr(policy, "squash_output", False):
+        raise ConvertError("squashed (gSDE) policies are not supported")
+    if not discrete and not (np.all(action_space.low == -1.0) and np.all(action_space.high == 1.0)):
+        raise ConvertError(f"the model's action box is {action_space}; SafeBench actions are in [-1, 1]")
+    layers = [*hidden, head]
+    arch = {
+        "type": "mlp",
+        "obs_dim": flat_dim(model.observation_space),
+        "act_dim": flat_dim(action_space),
+        "hidden": [layer.out_features for layer in hidden],
+        "activation": _activation_name(policy.activation_fn),
+        "output": "logits" if discrete else "clip",
+    }
+    state = {}
+    for i, layer in enumerate(layers):
+        state[f"layers.{i}.weight"] = layer.weight.detach().clone()
+        state[f"layers.{i}.bias"] = layer.bias.detach().clone()
+    return arch, state
+
+
+def convert_sb3(
+    model_path: str | os.PathLike,
+    task_id: str,
+    out_dir: str | os.PathLike,
+    *,
+    algo: str = "auto",
+    obs_mean: Sequence[float] | None = None,
+    obs_std: Sequence[float] | None = None,
+    clip: float | None = None,
+    seed: int = 0,
+) -> tuple[Path, Path]:
+    """Write ``<out_dir>/<task id>.json`` + ``.safetensors`` for an SB3 model; returns both paths."""
+
+    from safebench.policy.architectures import ArchitectureError, build_network, export_manifest, task_spaces
+    from safebench.registry import spec
+    from safebench.submission import file_stem
+
+    task = spec(task_id)
+    model = load_sb3(model_path, algo)
+    observation_space, action_space = task_spaces(task)
+    if model.observation_space != observation_space or model.action_space != action_space:
+        raise ConvertError(
+            f"the model was trained on observation {model.observation_space} / action {model.action_space}; "
+            f"{task.id} has {observation_space} / {action_space}"
+        )
+    arch, state = sb3_state(model)
+    obs_norm = None
+    if obs_mean is not None or obs_std is not None:
+        if obs_mean is None or obs_std is None:
+            raise ConvertError("give both obs_mean and obs_std (VecNormalize's obs_rms.mean and sqrt(var + eps))")
+        obs_norm = {"mean": list(map(float, obs_mean)), "std": list(map(float, obs_std)), "clip": clip}
+    try:
+        net = build_network(arch, obs_norm)
+        net.load_state_dict(state)
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = export_manifest(net, net.arch, net.obs_norm, out / f"{file_stem(task.id)}.json", task)
+    except ArchitectureError as exc:
+        raise ConvertError(str(exc)) from None
+    if obs_norm is None:  # with outside normalisation SB3's predict sees other inputs: nothing to compare
+        _check_actions(model, net, observation_space, seed)
+    return paths
+
+
+def _check_actions(model, net, observation_space, seed: int) -> None:
+    """The manifest network must give SB3's deterministic actions on sampled observations."""
+    import gymnasium as gym
+    import torch
+
+    observation_space.seed(seed)
+    obs = np.stack([observation_space.sample() for _ in range(CHECK_SAMPLES)])
+    expected, _ = model.predict(obs, deterministic=True)
+    if isinstance(observation_space, gym.spaces.Discrete):
+        x = np.eye(observation_space.n, dtype=np.float32)[obs.astype(int)]
+    else:
+        x = obs.reshape(len(obs), -1).astype(np.float32)
+    with torch.no_grad():
+        y = net(torch.from_numpy(x)).numpy()
+    if net.arch["output"] == "logits":
+        got = y.argmax(axis=1)
+        bad = int(np.sum(got != np.asarray(expected).reshape(-1)))
+    else:
+        got = y.reshape(np.asarray(expected).shape)
+        bad = int(np.sum(np.abs(got - expected).max(axis=tuple(range(1, got.ndim))) > 1e-5))
+    if bad:
+        raise ConvertError(
+            f"the converted network differs from SB3's deterministic predict on {bad} of {len(obs)} observations"
+        )
