@@ -17,8 +17,8 @@ because they are data and run no code of the submitter's:
   be slow can take seconds per step (a sandboxed policy would be stopped at
   its deadline). The graph takes ``obs`` ``[batch, obs_dim]`` float32 (batch
   1 or symbolic; a 1-D input is accepted too) and its output named
-  ``action`` (else its first output) is the action. It runs in-process on onnxruntime's CPU provider with one intra-op
-  and one inter-op thread.
+  ``action`` (else its first output) is the action. It runs in-process on
+  onnxruntime's CPU provider with one intra-op and one inter-op thread.
 * **manifest** (``.json`` + ``.safetensors``): see
   :mod:`safebench.policy.architectures` for the layout. The manifest's
   spaces must equal the task's; the weights file must sit beside it, and its
