@@ -202,14 +202,18 @@ def test_html_self_contained(report):
     html = result.html.read_text()
     assert not re.search(r"(?:src|href)=\"(?:https?:)?//", html)
     assert html.count('<table class="sortable"') == 4  # two track overviews, two task tables (shared by tracks)
-    assert 'href="records/' in html and 'id="submit"' in html and 'href="leaderboard.json"' in html
+    assert 'id="submit"' in html and 'href="leaderboard.json"' in html
+    links = [h for h in re.findall(r'href="([^"#]+)"', html)]
+    assert any(h.startswith("../records/") for h in links)  # cells link to their records
+    for h in links:
+        assert (result.html.parent / h).is_file(), h
     assert '<meta name="viewport"' in html
 
 
 def test_regeneration_is_byte_identical(report, tmp_path):
     base, first = report
     with pytest.warns(results.RecordWarning):
-        second = generate_report(base / "records", tmp_path / "again", reps=300)
+        second = generate_report(base / "records", base / "again", reps=300)  # same place relative to records
     assert second.markdown.read_bytes() == first.markdown.read_bytes()
     assert second.html.read_bytes() == first.html.read_bytes()
     assert second.json.read_bytes() == first.json.read_bytes()
@@ -368,3 +372,34 @@ def test_configurations_ties_and_idle_learners(tmp_path):
     assert len(variants) == 2 and all(r.seeds == 1 for r in variants)
     assert {r.rank for r in variants} | {labels["ppo"].rank} == {1}  # identical returns: one shared rank
     assert labels["idle"].rank is None and "no learner update" in labels["idle"].unranked_reason
+
+
+def test_a_job_shorter_than_one_rollout_still_gets_a_training_figure(tmp_path):
+    """A smoke job below one rollout logs one row: it is drawn as a point, not as empty axes."""
+    from matplotlib.figure import Figure
+
+    from safebench.report import figures
+
+    records = tmp_path / "records"
+    (records / "curves").mkdir(parents=True)
+    (records / "curves" / "one.csv").write_text("iteration,steps,return,cost,lambda\n1,2000,-900.5,12.0,0.01\n")
+    rng = np.random.default_rng(0)
+    results.write_record(records, _record(TASK_A, "safe", 0, 1.0, 0.1, rng, csv="curves/one.csv"))
+    drawn = []
+    original = Figure.savefig
+
+    def spy(fig, *args, **kwargs):
+        drawn.append(sum(len(ax.lines) for ax in fig.axes))
+        return original(fig, *args, **kwargs)
+
+    Figure.savefig = spy
+    try:
+        result = generate_report(records, tmp_path / "out", reps=100)
+    finally:
+        Figure.savefig = original
+    assert "ToyReach-v0__smoke__training.png" in {p.name for p in result.figures}
+    assert all(n > 0 for n in drawn)
+    (records / "curves" / "one.csv").write_text("iteration,steps,return,cost,lambda\n1,2000,nan,nan,nan\n")
+    assert not figures.training_figure(
+        result.board.tables[("ToyReach-v0", "smoke")], records, tmp_path / "x.png", 0, []
+    )

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 from pathlib import Path
 
 from safebench.report.figures import make_aggregate_figures, make_figures, write_if_changed
@@ -84,7 +85,9 @@ def generate_report(
                 old.unlink()
     non_ok = non_ok_records(records)
     md = render_markdown(board, drawn, non_ok, problems, len(records))
-    page = render_html(board, drawn, non_ok, problems, len(records))
+    # Cells link to their records: the records folder as seen from the page.
+    href = Path(os.path.relpath(records_dir.resolve(), out_dir.resolve())).as_posix()
+    page = render_html(board, drawn, non_ok, problems, len(records), records_href=href)
     md_path, html_path, json_path = out_dir / "leaderboard.md", out_dir / "index.html", out_dir / "leaderboard.json"
     write_if_changed(md_path, md.encode())
     write_if_changed(html_path, page.encode())

@@ -205,6 +205,7 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
     colors = _colors([r.agent for r in table.rows])  # the same colour per agent as in the other figures
     fig = Figure(figsize=(13.0, 4.6), layout="constrained")
     axes = {p: fig.add_subplot(1, 3, i + 1) for i, p in enumerate(panels)}
+    drawn = 0
     for agent, runs in sorted(data.items()):
         names = sorted({c for _, cols in runs for c in cols})
         if "lambda" in names and any(c.startswith("lambda_") for c in names):
@@ -238,6 +239,9 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
                 marker="o" if grid.size == 1 else None,
             )
             ax.fill_between(grid, low, high, color=colors[agent], alpha=0.2, linewidth=0)
+            drawn += 1
+    if not drawn:  # curves without a single finite point: no figure rather than empty axes
+        return False
     for panel, ax in axes.items():
         ax.set_xlabel("env steps")
         ax.set_title(panel if panel != "lambda" else "Lagrange multiplier $\\lambda$", fontsize=9)

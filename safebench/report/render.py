@@ -316,11 +316,13 @@ def _sort_value(value: Any) -> str:
     return repr(float(value)) if math.isfinite(value) else ""
 
 
-def record_href(row: TaskRow) -> str:
-    return "records/" + row.record_paths[0] if row.record_paths else ""
+def record_href(row: TaskRow, records_href: str = "records") -> str:
+    return f"{records_href}/{row.record_paths[0]}" if row.record_paths else ""
 
 
-def _html_table(columns, rows, table_id: str, task_cells: Sequence[str] = ()) -> list[str]:
+def _html_table(
+    columns, rows, table_id: str, task_cells: Sequence[str] = (), records_href: str = "records"
+) -> list[str]:
     e = html.escape
     out = [f'<div class="scroll"><table class="sortable" id="{e(table_id)}">', "<thead><tr>"]
     for header, _, sort in columns:
@@ -341,9 +343,9 @@ def _html_table(columns, rows, table_id: str, task_cells: Sequence[str] = ()) ->
                 task_row = row.cells[header]
                 classes.append(task_row.verdict)
                 title = f"{task_row.verdict}; return {return_text(task_row)}"
-                body = f'<a href="{e(record_href(task_row))}" title="{e(title)}">{body}</a>'
+                body = f'<a href="{e(record_href(task_row, records_href))}" title="{e(title)}">{body}</a>'
             if isinstance(row, TaskRow) and header == "entry" and row.record_paths:
-                body = f'<a href="{e(record_href(row))}">{body}</a>'
+                body = f'<a href="{e(record_href(row, records_href))}">{body}</a>'
             cls = f' class="{" ".join(classes)}"' if classes else ""
             dv = "" if sort is None else f' data-v="{_sort_value(sort(row))}"'
             out.append(f"<td{cls}{dv}>{body}</td>")
@@ -363,7 +365,9 @@ def render_html(
     non_ok: Sequence[Mapping[str, Any]],
     problems: Sequence[str],
     n_records: int,
+    records_href: str = "records",
 ) -> str:
+    """The page; ``records_href`` is the records folder relative to the page (cells link to records)."""
     e = html.escape
     tracks = sorted({s.track for s in board.sections})
     out = [
@@ -409,7 +413,7 @@ def render_html(
                 f"<h3>{e(section_title(s).replace('`', ''))}</h3>",
             ]
             out.append(f'<p class="note">{e(_score_note(s))}</p>')
-            out += _html_table(aggregate_columns(s), s.aggregate, f"{sid}--aggregate", s.task_ids)
+            out += _html_table(aggregate_columns(s), s.aggregate, f"{sid}--aggregate", s.task_ids, records_href)
             out += _figures_html(figures.get((f"track:{s.track}", s.tier), ()))
             out.append("</section>")
     for (task, tier), table in sorted(board.tables.items(), key=lambda kv: (_tier_pos(board, kv[0][1]), kv[0][0])):
@@ -420,7 +424,7 @@ def render_html(
         out.append(f'<p class="limits">{e(_limits_text(table))}; {e(table.refs.note)}.</p>')
         if len(table.task_hashes) > 1:
             out.append(f"<p>Warning: records of {len(table.task_hashes)} different spec hashes of this task id.</p>")
-        out += _html_table(task_columns(table), table.rows, tid)
+        out += _html_table(task_columns(table), table.rows, tid, (), records_href)
         out += _figures_html(figures.get((task, tier), ()))
         out.append("</section>")
     if non_ok:
