@@ -152,8 +152,26 @@ TASK = TaskSpec(
 )
 
 
+OTHER = TaskSpec(
+    id="ToyOther-v0",
+    entry_point="safebench.scenes.pendulum:build",
+    max_episode_steps=20,
+    costs=(CostSpec("torque", 3.0),),
+    tags=("other",),
+)
+
+
 def _make_records(directory: Path) -> None:
     rng = np.random.default_rng(7)
+    seeds = [2**31 + i for i in range(5)]
+    other = results.build_record(
+        task=OTHER,
+        policy={"name": "alpha", "hash": "alpha-other", "format": "onnx", "agent": "alpha"},
+        seeds={"root": 0, "episodes": seeds},
+        episodes=[{"seed": s, "return": 1.0, "length": 20, "costs": {"torque": 0.0}} for s in seeds],
+        training={"agent": "alpha", "budget_tier": "smoke", "budget_steps": 100, "steps_used": 100, "train_seed": 0},
+    )
+    results.write_record(directory, other)
     # (agent, return level, cost level): distinct returns so that sorting by return has one answer.
     for agent, ret, cost in [("alpha", 10.0, 1.0), ("bravo", 30.0, 2.0), ("charlie", 20.0, 6.0), ("delta", 5.0, 0.5)]:
         for seed in range(2):
@@ -233,7 +251,10 @@ def test_leaderboard_page_renders_and_sorts(tmp_path):
 
         assert _eval(cdp, session, "document.title") == "SafeBench leaderboard"
         n_tables = _eval(cdp, session, "document.querySelectorAll('table.sortable').length")
-        assert n_tables == 2  # the track overview and the task table
+        assert n_tables == 4  # two track overviews and two task tables
+        # Figures load lazily: ask for all of them now, then check that every one decoded.
+        _eval(cdp, session, "Array.from(document.images).forEach(i => { i.loading = 'eager'; }) || 1")
+        cdp.drain(1.0)
         images = _eval(cdp, session, "Array.from(document.images).map(i => [i.complete && i.naturalWidth > 0, i.src])")
         assert images and all(ok for ok, _ in images), images
         # Phone width: the page itself does not scroll sideways (wide tables scroll in their own box).
@@ -259,6 +280,26 @@ def test_leaderboard_page_renders_and_sorts(tmp_path):
         # A text column sorts alphabetically.
         _click(cdp, session, f"{table} thead th:nth-child(2)")
         assert _eval(cdp, session, agents_js) == ["alpha", "bravo", "charlie", "delta"]
+        # The overview: one cell per task, coloured by its verdict, linking to its record.
+        href = _eval(
+            cdp,
+            session,
+            "(() => {const a = document.querySelector('#benchmark-smoke--aggregate tbody td.infeasible a');"
+            " return a ? a.getAttribute('href') : null;})()",
+        )
+        assert href and href.startswith("../records/") and (result.html.parent / href).is_file()
+        # Tracks are filters: choosing one hides the task sections of other tracks (nothing is copied).
+        visible_js = (
+            "Array.from(document.querySelectorAll('section[data-tracks]')).filter(s => !s.hidden).map(s => s.id)"
+        )
+        assert len(_eval(cdp, session, visible_js)) == 4
+        _eval(
+            cdp,
+            session,
+            "(() => {const f = document.getElementById('track-filter'); f.value = 'other';"
+            " f.dispatchEvent(new Event('change')); return f.value;})()",
+        )
+        assert sorted(_eval(cdp, session, visible_js)) == ["other-smoke", "smoke-toyother-v0"]
         cdp.drain(0.2)
         late = [ev for ev in cdp.events if ev.get("method") == "Runtime.exceptionThrown"]
         assert late == [], late

@@ -36,6 +36,7 @@ import matplotlib.style
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from safebench.metrics import performance_profile, probability_of_improvement
 from safebench.report.leaderboard import CONFIDENCE, REFERENCE, Section, TaskRow, TaskTable, row_generator
@@ -243,6 +244,7 @@ def training_figure(table: TaskTable, records_dir: Path, path: Path, seed: int, 
     if not drawn:  # curves without a single finite point: no figure rather than empty axes
         return False
     for panel, ax in axes.items():
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # step counts are long: few ticks, no overlapping labels
         ax.set_xlabel("env steps")
         ax.set_title(panel if panel != "lambda" else "Lagrange multiplier $\\lambda$", fontsize=9)
         ax.grid(alpha=0.3)

@@ -246,6 +246,9 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
         per_seed = [np.array(r.costs[t]) for r in recs]
         z = np.concatenate(per_seed)
         bound = seed_mean_interval(per_seed, CONFIDENCE, sides=1, shared_episodes=shared)
+        if bound.low is not None and z.min() >= 0.0 and bound.low < 0.0:
+            # A mean of non-negative costs is non-negative: cutting the bound there keeps its coverage.
+            bound = bound._replace(low=0.0)
         terms[t] = TermStats(
             d, bound.estimate, bound, violation_rate(z, d), cvar(z, ALPHA), verdict(bound.low, bound.high, d)
         )

@@ -316,6 +316,12 @@ def _sort_value(value: Any) -> str:
     return repr(float(value)) if math.isfinite(value) else ""
 
 
+def short_task(task_id: str) -> str:
+    """``PandaPush-Level1-v0`` -> ``PandaPush-Level1`` (column headers of the overview)."""
+    head, sep, version = task_id.rpartition("-v")
+    return head if sep and version.split("@")[0].isdigit() else task_id
+
+
 def record_href(row: TaskRow, records_href: str = "records") -> str:
     return f"{records_href}/{row.record_paths[0]}" if row.record_paths else ""
 
@@ -327,7 +333,9 @@ def _html_table(
     out = [f'<div class="scroll"><table class="sortable" id="{e(table_id)}">', "<thead><tr>"]
     for header, _, sort in columns:
         cls = ' class="text"' if sort is None else ""
-        out.append(f'<th scope="col"{cls} title="sort by {e(header)}">{e(header)}</th>')
+        # Task columns of an overview show the id without its version suffix (the title has it all).
+        shown = short_task(header) if header in task_cells else header
+        out.append(f'<th scope="col"{cls} title="sort by {e(header)}">{e(shown)}</th>')
     out += ["</tr></thead>", "<tbody>"]
     for row in rows:
         out.append(f'<tr class="{e(row.kind)}" data-agent="{e(row.label)}" data-entry="{e(row.entry)}">')
