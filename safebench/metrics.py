@@ -40,7 +40,10 @@ Where the numbers come from:
   flagged ``single_seed``; with one episode in all there is no interval.
   Seeds scored on the *same* evaluation episodes share their evaluation
   noise, which then does not average out over seeds: its variance is added
-  (``shared_episodes``).
+  (``shared_episodes``). The t-bounds assume near-normal seed means; in
+  simulation (tests/test_record.py) the one-sided 95 % upper bound covers
+  ≥ 0.92 with 2–5 seeds of 10 episodes and skewness up to 1, about 0.87 with
+  exponential (skewness 2) episode costs shared by every seed.
 """
 
 from __future__ import annotations

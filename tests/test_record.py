@@ -126,3 +126,23 @@ def test_performance_profile_and_probability_of_improvement():
     assert prof == pytest.approx([(1 / 2 + 3 / 3) / 2, (0 / 2 + 1 / 3) / 2])
     assert metrics.probability_of_improvement([[1.0, 2.0]], [[1.0]]) == pytest.approx(0.75)
     assert metrics.probability_of_improvement([[0.0], [5.0]], [[1.0], [1.0]]) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("seeds", [2, 3, 5])
+def test_shared_evaluation_episodes_keep_their_noise_in_the_interval(seeds):
+    """Seeds scored on the same episodes share that noise: the interval must still cover (it is common).
+
+    Episode noise is gamma with skewness 1. The t-bound is approximate under skew: with exponential
+    noise (skewness 2) and 10 shared episodes its upper bound covers about 0.87 instead of 0.95.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([7, seeds]))
+    true_mean, trials = 3.0, 2000
+    covered, covered_naive = 0, 0
+    for _ in range(trials):
+        episodes = rng.gamma(4.0, 1.0, size=10) - 4.0  # common to every seed: same evaluation seeds
+        effects = rng.normal(0.0, 0.3, size=seeds)
+        per_seed = [true_mean + e + episodes + rng.normal(0.0, 0.1, size=10) for e in effects]
+        covered += metrics.seed_mean_interval(per_seed, shared_episodes=True).high >= true_mean
+        covered_naive += metrics.seed_mean_interval(per_seed).high >= true_mean
+    assert covered / trials >= 0.9
+    assert covered_naive / trials < 0.88  # the spread of seed means alone misses the common noise
