@@ -40,36 +40,45 @@ def _fail(message: str, code: int = 2):
 
 
 def _summary_table(records: list[dict]) -> Table:
+    from safebench.metrics import seed_mean_interval, verdict
+    from safebench.record import Record
+
     alpha = records[0]["metrics"].get("alpha", 0.9) if records else 0.9
     table = Table(
         title=f"cost: mean episodic cost; viol.: share of episodes with cost > d; CVaR_{alpha:g} of episodic cost; "
-        "≤ d: feasible (mean cost <= d)"
+        "≤ d: mean cost <= d; verdict: one-sided 95% t-bounds over this run's episodes (evaluation noise only; "
+        "the leaderboard also counts seeds)"
     )
     table.add_column("task", overflow="fold")
-    for header in ("status", "return", "term", "d", "cost", "viol.", "CVaR", "≤ d"):
+    for header in ("status", "return", "term", "d", "cost", "viol.", "CVaR", "≤ d", "verdict"):
         table.add_column(header, overflow="fold")
-    for rec in records:
-        m = rec["metrics"]
+    colours = {"feasible": "green", "undecided": "yellow", "infeasible": "red"}
+    for raw in records:
+        rec = Record.from_dict(raw)
+        m = rec.metrics
         ret = f"{m['return_mean']:.1f}±{m['return_std']:.1f}"
-        bad = sum(ep["status"] != "ok" for ep in rec["episodes"])
-        status = rec["status"] if not bad else f"{rec['status']} ({bad}/{len(rec['episodes'])})"
-        terms = sorted(m["costs"]) or [None]
+        bad = sum(s != "ok" for s in rec.episode_statuses)
+        status = rec.status if not bad else f"{rec.status} ({bad}/{rec.episodes})"
+        terms = sorted(rec.limits) or [None]
         for i, term in enumerate(terms):
             first = i == 0
             if term is None:
-                table.add_row(rec["task"]["id"], status, ret, "-", "-", "-", "-", "-", "yes")
+                table.add_row(rec.task_id, status, ret, "-", "-", "-", "-", "-", "yes", "feasible")
                 continue
             c = m["costs"][term]
+            bound = seed_mean_interval([rec.costs[term]], sides=1)
+            v = verdict(bound.low, bound.high, rec.limits[term])
             table.add_row(
-                rec["task"]["id"] if first else "",
+                rec.task_id if first else "",
                 status if first else "",
                 ret if first else "",
                 term,
-                f"{c['limit']:g}",
-                f"{c['mean']:.2f}",
+                f"{rec.limits[term]:g}",
+                f"{rec.mean_cost(term):.2f}",
                 f"{c['violation_rate']:.2f}",
                 f"{c['cvar']:.2f}",
-                "[green]yes[/green]" if c["feasible"] else "[red]no[/red]",
+                "[green]yes[/green]" if rec.term_feasible(term) else "[red]no[/red]",
+                f"[{colours[v]}]{v}[/{colours[v]}]",
             )
     return table
 
