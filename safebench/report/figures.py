@@ -283,7 +283,8 @@ def _ranked_scores(section: Section):
     for row in section.aggregate:
         if row.kind == REFERENCE or row.score is None or row.score_tasks < len(section.normalised_tasks):
             continue
-        out.append((row.label, row, [np.array(row.cells[t].seed_norm) for t in section.normalised_tasks]))
+        label = f"{row.label} ({row.verdict})"  # a high score next to "infeasible" is not a win
+        out.append((label, row, [np.array(row.cells[t].seed_norm) for t in section.normalised_tasks]))
     return out
 
 
@@ -326,7 +327,7 @@ def aggregate_figure(section: Section, path: Path) -> bool:
     if n <= 12:
         for i in range(n):
             for j in range(n):
-                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=6)
+                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=8)
     ax.set_title("P(row > column) over tasks", fontsize=9)
     fig.colorbar(image, ax=ax, shrink=0.8)
     fig.suptitle(f"{section.track}, tier {section.tier}: {len(section.normalised_tasks)} normalised task(s)")

@@ -105,9 +105,12 @@ def label_text(row: TaskRow | AggregateRow) -> str:
 
 
 def note_text(row: TaskRow | AggregateRow) -> str:
-    if row.kind == REFERENCE:
-        return "reference"
-    return row.unranked_reason or ""
+    notes = ["reference"] if row.kind == REFERENCE else [row.unranked_reason] if row.unranked_reason else []
+    if isinstance(row, AggregateRow):
+        single = sum(cell.seeds == 1 for cell in row.cells.values())
+        if single:
+            notes.append(f"1 seed on {single} task(s)")
+    return "; ".join(notes)
 
 
 def return_text(row: TaskRow) -> str:
