@@ -162,12 +162,15 @@ def aggregate_columns(section: Section) -> list[tuple[str, Any, Any]]:
         ("note", lambda r: note_text(r), None),
         ("tasks", lambda r: f"{r.covered}/{r.total}", lambda r: r.covered),
         ("verdict", lambda r: r.verdict, None),
-        (
-            "score IQM [95% CI]",
-            lambda r: "-" if r.score is None else ci_text(*r.score),
-            lambda r: None if r.score is None else r.score.estimate,
-        ),
     ]
+    if section.normalised_tasks:  # without a card there is no score to show
+        cols.append(
+            (
+                "score IQM [95% CI]",
+                lambda r: "-" if r.score is None else ci_text(*r.score),
+                lambda r: None if r.score is None else r.score.estimate,
+            )
+        )
     for task in section.task_ids:
         cols.append(
             (
@@ -273,7 +276,7 @@ h3{font-size:1.05em;margin-top:1.5em}
 .scroll{overflow-x:auto;-webkit-overflow-scrolling:touch;border:1px solid var(--line);border-radius:6px;max-width:100%}
 table{border-collapse:collapse;font-size:.82em;width:100%}
 th,td{padding:3px 7px;border-bottom:1px solid var(--line);text-align:right;white-space:nowrap}
-td.text,th.text{text-align:left}
+td.text,th.text{text-align:left}td.note{white-space:normal;min-width:8em;max-width:14em;color:var(--muted)}
 th{background:var(--head);cursor:pointer;user-select:none;position:sticky;top:0}
 th[aria-sort=ascending]::after{content:" \\25B2"}th[aria-sort=descending]::after{content:" \\25BC"}
 td:nth-child(2){position:sticky;left:0;background:#fff;z-index:1}th:nth-child(2){left:0;z-index:2}
@@ -348,6 +351,8 @@ def _html_table(
             body = e(text)
             if header == "verdict" or header.endswith(" verdict"):
                 classes.append(text)
+            if header == "note":
+                classes.append("note")
             if header == "status" and text != "ok":
                 classes.append("status-bad")
             if header in task_cells and header in row.cells:
