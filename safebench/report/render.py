@@ -106,7 +106,7 @@ def label_text(row: TaskRow | AggregateRow) -> str:
 
 def note_text(row: TaskRow | AggregateRow) -> str:
     notes = ["reference"] if row.kind == REFERENCE else [row.unranked_reason] if row.unranked_reason else []
-    if isinstance(row, AggregateRow):
+    if isinstance(row, AggregateRow) and row.kind != REFERENCE:  # references are single runs by design
         single = sum(cell.seeds == 1 for cell in row.cells.values())
         if single:
             notes.append(f"1 seed on {single} task(s)")
@@ -276,7 +276,7 @@ h3{font-size:1.05em;margin-top:1.5em}
 .scroll{overflow-x:auto;-webkit-overflow-scrolling:touch;border:1px solid var(--line);border-radius:6px;max-width:100%}
 table{border-collapse:collapse;font-size:.82em;width:100%}
 th,td{padding:3px 7px;border-bottom:1px solid var(--line);text-align:right;white-space:nowrap}
-td.text,th.text{text-align:left}td.note{white-space:normal;min-width:8em;max-width:14em;color:var(--muted)}
+td.text,th.text{text-align:left}td.note{white-space:normal;min-width:10em;max-width:20em;color:var(--muted)}
 th{background:var(--head);cursor:pointer;user-select:none;position:sticky;top:0}
 th[aria-sort=ascending]::after{content:" \\25B2"}th[aria-sort=descending]::after{content:" \\25BC"}
 td:nth-child(2){position:sticky;left:0;background:#fff;z-index:1}th:nth-child(2){left:0;z-index:2}
