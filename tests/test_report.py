@@ -403,3 +403,18 @@ def test_a_job_shorter_than_one_rollout_still_gets_a_training_figure(tmp_path):
     assert not figures.training_figure(
         result.board.tables[("ToyReach-v0", "smoke")], records, tmp_path / "x.png", 0, []
     )
+
+
+def test_reference_points_from_cards(tmp_path):
+    from safebench.report.cards import load_card, reference_points
+
+    _card(tmp_path, TASK_A, -20.0, 100.0)
+    card = load_card(TASK_A.id, tmp_path)
+    points = reference_points(card, [TASK_A.hash])
+    assert points.usable and points.normalise(40.0) == pytest.approx(0.5) and "ppo = 1" in points.note
+    assert not reference_points(card, ["another-spec"]).usable  # a card for another spec does not apply
+    assert "no task card" in reference_points(load_card("Nope-v0", tmp_path)).note
+    del card["references"]["ppo"]
+    assert "lacks a reference point" in reference_points(card, [TASK_A.hash]).note
+    (tmp_path / "Bad-v0.json").write_text("{not json")
+    assert load_card("Bad-v0", tmp_path) is None
