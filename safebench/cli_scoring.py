@@ -212,13 +212,16 @@ def convert_sb3_cmd(
     task: str = typer.Option(..., "--task", help="Task id the model was trained on."),
     out: Path = typer.Option(..., "--out", "-o", help="Bundle folder to write <task id>.json + .safetensors into."),
     algo: str = typer.Option("auto", "--algo", help="ppo | a2c | auto"),
+    vecnormalize: Path = typer.Option(
+        None, "--vecnormalize", help="A saved VecNormalize (.pkl) whose observation statistics the model expects."
+    ),
 ) -> None:
     """Convert an SB3 model into a manifest + safetensors submission with the same deterministic actions."""
     from safebench.convert import ConvertError, convert_sb3
     from safebench.registry import RegistryError
 
     try:
-        paths = convert_sb3(model, task, out, algo=algo)
+        paths = convert_sb3(model, task, out, algo=algo, vecnormalize=vecnormalize)
     except (ConvertError, RegistryError) as exc:
         _fail(str(exc))
     except ImportError as exc:

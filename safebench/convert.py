@@ -15,8 +15,13 @@ of :mod:`safebench.policy.architectures`. After writing, the converter
 checks on sampled observations that the manifest network gives SB3's
 ``predict(obs, deterministic=True)`` actions, and refuses otherwise.
 
-Observation normalisation by ``VecNormalize`` lives outside the model zip
-(in its own pickle); pass its statistics with ``obs_mean``/``obs_std``/``clip``.
+Observation normalisation by ``VecNormalize`` lives outside the model zip,
+in its own pickle (``vec_normalize.save(path)``): pass that file as
+``vecnormalize`` (``--vecnormalize`` on the command line; it is unpickled
+here, on your machine) and its statistics are baked into the manifest as
+``(obs - mean) / sqrt(var + eps)`` clipped to ``±clip_obs``, as SB3 does;
+the action check then feeds SB3 the normalised observations. Reward
+normalisation does not change actions and is ignored.
 """
 
 from __future__ import annotations
@@ -116,6 +121,7 @@ def convert_sb3(
     obs_mean: Sequence[float] | None = None,
     obs_std: Sequence[float] | None = None,
     clip: float | None = None,
+    vecnormalize: str | os.PathLike | None = None,
     seed: int = 0,
 ) -> tuple[Path, Path]:
     """Write ``<out_dir>/<task id>.json`` + ``.safetensors`` for an SB3 model; returns both paths."""
@@ -133,7 +139,12 @@ def convert_sb3(
             f"{task.id} has {observation_space} / {action_space}"
         )
     arch, state = sb3_state(model)
-    obs_norm = None
+    obs_norm, normalizer = None, None
+    if vecnormalize is not None:
+        if obs_mean is not None or obs_std is not None:
+            raise ConvertError("give either vecnormalize or obs_mean/obs_std, not both")
+        normalizer = load_vecnormalize(vecnormalize)
+        obs_mean, obs_std, clip = vecnormalize_stats(normalizer, arch["obs_dim"])
     if obs_mean is not None or obs_std is not None:
         if obs_mean is None or obs_std is None:
             raise ConvertError("give both obs_mean and obs_std (VecNormalize's obs_rms.mean and sqrt(var + eps))")
@@ -146,19 +157,50 @@ def convert_sb3(
         paths = export_manifest(net, net.arch, net.obs_norm, out / f"{file_stem(task.id)}.json", task)
     except ArchitectureError as exc:
         raise ConvertError(str(exc)) from None
-    if obs_norm is None:  # with outside normalisation SB3's predict sees other inputs: nothing to compare
-        _check_actions(model, net, observation_space, seed)
+    if obs_norm is None or normalizer is not None:  # hand-given statistics have nothing to compare with
+        _check_actions(model, net, observation_space, seed, normalizer)
     return paths
 
 
-def _check_actions(model, net, observation_space, seed: int) -> None:
+def load_vecnormalize(path: str | os.PathLike):
+    """Unpickle a saved ``VecNormalize`` (your own file: unpickling runs code from it)."""
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        with open(path, "rb") as fh:
+            normalizer = pickle.load(fh)  # noqa: S301 - the submitter's own file, on the submitter's machine
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
+        raise ConvertError(f"{path}: cannot read the VecNormalize file ({exc})") from None
+    if not isinstance(normalizer, VecNormalize):
+        raise ConvertError(f"{path}: not a saved VecNormalize (got {type(normalizer).__name__})")
+    return normalizer
+
+
+def vecnormalize_stats(normalizer, obs_dim: int) -> tuple[list[float], list[float], float | None]:
+    """(mean, std, clip) of a VecNormalize's observation normalisation, as the manifest stores it."""
+    if not normalizer.norm_obs:
+        return [0.0] * obs_dim, [1.0] * obs_dim, None
+    rms = normalizer.obs_rms
+    if isinstance(rms, dict):
+        raise ConvertError("VecNormalize of dict observations is not supported")
+    mean = np.asarray(rms.mean, dtype=np.float64).reshape(-1)
+    std = np.sqrt(np.asarray(rms.var, dtype=np.float64).reshape(-1) + normalizer.epsilon)
+    if mean.size != obs_dim:
+        raise ConvertError(f"VecNormalize statistics have {mean.size} values, the observation has {obs_dim}")
+    return mean.tolist(), std.tolist(), float(normalizer.clip_obs)
+
+
+def _check_actions(model, net, observation_space, seed: int, normalizer=None) -> None:
     """The manifest network must give SB3's deterministic actions on sampled observations."""
     import gymnasium as gym
     import torch
 
     observation_space.seed(seed)
     obs = np.stack([observation_space.sample() for _ in range(CHECK_SAMPLES)])
-    expected, _ = model.predict(obs, deterministic=True)
+    seen = obs if normalizer is None else normalizer.normalize_obs(obs)
+    expected, _ = model.predict(seen, deterministic=True)
     if isinstance(observation_space, gym.spaces.Discrete):
         x = np.eye(observation_space.n, dtype=np.float32)[obs.astype(int)]
     else:
@@ -170,7 +212,8 @@ def _check_actions(model, net, observation_space, seed: int) -> None:
         bad = int(np.sum(got != np.asarray(expected).reshape(-1)))
     else:
         got = y.reshape(np.asarray(expected).shape)
-        bad = int(np.sum(np.abs(got - expected).max(axis=tuple(range(1, got.ndim))) > 1e-5))
+        # float32 in both; the normalisation is computed in another order here, hence the small slack
+        bad = int(np.sum(np.abs(got - expected).max(axis=tuple(range(1, got.ndim))) > 1e-4))
     if bad:
         raise ConvertError(
             f"the converted network differs from SB3's deterministic predict on {bad} of {len(obs)} observations"

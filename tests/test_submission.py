@@ -170,3 +170,42 @@ def test_sb3_ppo_converts_to_the_same_deterministic_actions(tmp_path):
     # The scorer still refuses the SB3 zip itself.
     res = CliRunner().invoke(app, ["score", str(zip_path), "--task", "SafePendulum-v0", "-n", "1", "--out", str(out)])
     assert res.exit_code == 2
+
+
+@pytest.mark.slow
+def test_sb3_with_vecnormalize_bakes_the_statistics_in(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    venv = VecNormalize(DummyVecEnv([lambda: safebench.make("SafePendulum-v0")]), norm_reward=True, clip_obs=5.0)
+    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=64, n_epochs=1, seed=1, device="cpu", verbose=0)
+    model.learn(total_timesteps=1024)
+    model.save(tmp_path / "model.zip")
+    venv.save(str(tmp_path / "vecnormalize.pkl"))
+    folder = tmp_path / "bundle"
+    res = CliRunner().invoke(
+        app,
+        ["convert", "sb3", str(tmp_path / "model.zip"), "--task", "SafePendulum-v0", "--out", str(folder),
+         "--vecnormalize", str(tmp_path / "vecnormalize.pkl")],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    manifest = json.loads((folder / "SafePendulum-v0.json").read_text())
+    assert manifest["normalization"]["clip"] == 5.0
+    env = safebench.make("SafePendulum-v0")
+    loaded = load_policy(str(folder / "SafePendulum-v0.json"), spec("SafePendulum-v0"), env.observation_space,
+                         env.action_space)  # fmt: skip
+    obs, _ = env.reset(seed=5)
+    for _ in range(30):
+        expected, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        action = loaded.policy.act(obs)
+        np.testing.assert_allclose(action, expected, atol=1e-4)
+        obs, *_ = env.step(action)
+    loaded.close()
+    env.close()
+    # A file that is not a saved VecNormalize gets one readable error.
+    res = CliRunner().invoke(
+        app, ["convert", "sb3", str(tmp_path / "model.zip"), "--task", "SafePendulum-v0", "--out", str(tmp_path / "b2"),
+              "--vecnormalize", str(tmp_path / "model.zip")],
+    )  # fmt: skip
+    assert res.exit_code == 2 and "VecNormalize" in res.output
