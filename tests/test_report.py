@@ -418,3 +418,18 @@ def test_reference_points_from_cards(tmp_path):
     assert "lacks a reference point" in reference_points(card, [TASK_A.hash]).note
     (tmp_path / "Bad-v0.json").write_text("{not json")
     assert load_card("Bad-v0", tmp_path) is None
+
+
+def test_a_record_whose_metrics_disagree_with_its_episodes_is_left_out_by_name(tmp_path):
+    records = tmp_path / "records"
+    rng = np.random.default_rng(0)
+    for seed in range(2):
+        results.write_record(records, _record(TASK_A, "safe", seed, 100.0, 0.5, rng))
+    path = sorted(records.glob("*.json"))[0]
+    doc = json.loads(path.read_text())
+    doc["metrics"]["costs"]["torque"]["mean"] = 0.0  # says feasible whatever the episodes say
+    path.write_text(json.dumps(doc))
+    result = generate_report(records, tmp_path / "out", reps=100, figures=False)
+    assert any(path.name in p and "not the episodes' mean cost" in p for p in result.problems)
+    (row,) = result.board.tables[("ToyReach-v0", "smoke")].rows
+    assert row.seeds == 1
