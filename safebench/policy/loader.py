@@ -17,10 +17,11 @@ because they are data and run no code of the submitter's:
   per step by the static bound of :mod:`safebench.policy.onnx_cost`. Memory
   and compute per step are then bounded before the graph ever runs. Every
   tensor (initializers, attributes, sparse ones and their indices included)
-  is checked for external data, and training graphs are refused. The graph takes ``obs`` ``[batch, obs_dim]`` float32 (batch
-  1 or symbolic; a 1-D input is accepted too) and its first output is the
-  action. It runs in-process on onnxruntime's CPU provider with one intra-op
-  and one inter-op thread.
+  is checked for external data, and training graphs are refused. The graph
+  takes ``obs`` ``[batch, obs_dim]`` float32 (batch 1 or symbolic; a 1-D
+  input is accepted too) and its output named ``action`` (else its first
+  output) is the action. It runs in-process on onnxruntime's CPU provider
+  with one intra-op and one inter-op thread.
 * **manifest** (``.json`` + ``.safetensors``): see
   :mod:`safebench.policy.architectures` for the layout. The manifest's
   spaces must equal the task's; the weights file must sit beside it, and its
@@ -224,7 +225,7 @@ def _walk_graph(graph, path: Path):
 def _static_size_check(model, path: Path) -> list[int]:
     """Refuse a graph whose shapes are not static with batch 1, or whose tensors are too large in total.
 
-    Returns the shape of the first output with batch 1.
+    Returns the shape of the action output (:func:`_action_output`) with batch 1.
     """
     import onnx
 
@@ -260,8 +261,13 @@ def _static_size_check(model, path: Path) -> list[int]:
             f"{path}: one step of the ONNX graph costs up to {flops:.3g} operations (costliest node {worst!r}), "
             f"more than the {MAX_ONNX_FLOPS:.3g} a step may cost"
         )
-    out = inferred.graph.output[0].type.tensor_type.shape.dim
+    out = inferred.graph.output[_action_output([o.name for o in inferred.graph.output])].type.tensor_type.shape.dim
     return [d.dim_value for d in out]
+
+
+def _action_output(names: list[str]) -> int:
+    """Index of the output named ``action`` (as ``safebench.export`` writes it), else of the first output."""
+    return names.index("action") if "action" in names else 0
 
 
 class OnnxPolicy:
@@ -271,7 +277,8 @@ class OnnxPolicy:
         self.session, self.codec = session, codec
         inp = session.get_inputs()[0]
         self.input_name, self.rank = inp.name, len(inp.shape)
-        self.output_name = session.get_outputs()[0].name
+        outputs = [o.name for o in session.get_outputs()]
+        self.output_name = outputs[_action_output(outputs)]
 
     def reset(self) -> None:
         pass
