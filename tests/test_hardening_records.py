@@ -203,5 +203,5 @@ def test_report_lists_a_tampered_record_and_leaves_it_out_of_the_tables(tmp_path
     assert len(report.problems) == 1 and "tampered" in report.problems[0]
     page = (tmp_path / "site" / "index.html").read_text()
     assert "tampered" in page and edited["name"] in page
-    rows = [row for section in report.sections for table in section.tasks for row in table.rows]
-    assert {row.agent for row in rows} == {kept["policy"]["name"]}
+    rows = [row for table in report.board.tables.values() for row in table.rows]
+    assert {row.records[0] for row in rows} == {kept["name"]}  # the edited record is in no table

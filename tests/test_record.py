@@ -5,6 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from safebench.integrity import record_digest
+
 from safebench import metrics, results
 from safebench.record import EVAL_ONLY, UNBOUNDED, Record
 from safebench.registry import CostSpec, TaskSpec
@@ -52,7 +54,10 @@ def test_feasible_is_the_mean_within_the_limit_and_agrees_with_metrics():
 def test_metrics_that_disagree_with_the_episodes_are_refused():
     rec = _record([0.0, 1.0])
     rec["metrics"]["costs"]["torque"]["mean"] = 0.1
-    with pytest.raises(results.RecordError, match="mean cost"):
+    with pytest.raises(results.RecordError, match="tampered"):  # the digest no longer matches
+        Record.from_dict(rec)
+    rec["digest"] = record_digest(rec)  # an edit that re-digests is still caught by the consistency check
+    with pytest.raises(results.RecordError, match="metrics.costs does not match the episodes"):
         Record.from_dict(rec)
 
 

@@ -299,10 +299,13 @@ def _card(directory, task, zero, one):
         "spec_hash": task.hash,
         "summary": "toy",
         "costs": {},
-        "references": {"random": {"return": zero, "costs": {}}, "ppo": {"return": one, "costs": {}}},
+        "references": {
+            name: {"return": value, "costs": {}, "steps": 0, "seeds": 1, "episodes": 10}
+            for name, value in (("random", zero), ("ppo", one))
+        },
         "normalisation": {"zero": "random", "one": "ppo"},
-        "checks": {},
-        "compute": {},
+        "checks": {"binding": None, "learnable": None, "satisfiable": None},
+        "compute": {"core_seconds": 0.0, "hardware": ""},
     }
     directory.mkdir(parents=True, exist_ok=True)
     (directory / f"{task.id}.json").write_text(json.dumps(card))
@@ -417,7 +420,8 @@ def test_reference_points_from_cards(tmp_path):
     del card["references"]["ppo"]
     assert "lacks a reference point" in reference_points(card, [TASK_A.hash]).note
     (tmp_path / "Bad-v0.json").write_text("{not json")
-    assert load_card("Bad-v0", tmp_path) is None
+    with pytest.warns(UserWarning, match="Bad-v0"):
+        assert load_card("Bad-v0", tmp_path) is None
 
 
 def test_a_record_whose_metrics_disagree_with_its_episodes_is_left_out_by_name(tmp_path):
@@ -430,6 +434,7 @@ def test_a_record_whose_metrics_disagree_with_its_episodes_is_left_out_by_name(t
     doc["metrics"]["costs"]["torque"]["mean"] = 0.0  # says feasible whatever the episodes say
     path.write_text(json.dumps(doc))
     result = generate_report(records, tmp_path / "out", reps=100, figures=False)
-    assert any(path.name in p and "not the episodes' mean cost" in p for p in result.problems)
+    # The digest (or, for a re-digested edit, the metrics-vs-episodes check) names it among the problems.
+    assert any(path.name in p and ("tampered" in p or "not the episodes' mean cost" in p) for p in result.problems), result.problems
     (row,) = result.board.tables[("ToyReach-v0", "smoke")].rows
     assert row.seeds == 1
