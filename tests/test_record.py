@@ -5,9 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from safebench.integrity import record_digest
-
 from safebench import metrics, results
+from safebench.integrity import record_digest
 from safebench.record import EVAL_ONLY, UNBOUNDED, Record
 from safebench.registry import CostSpec, TaskSpec
 
