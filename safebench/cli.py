@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "safebench.cli_scoring",
     "safebench.cli_training",
     "safebench.cli_report",
+    "safebench.cli_serve",
 )
 
 

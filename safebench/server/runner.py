@@ -1,0 +1,67 @@
+"""Start a dm_env_rpc gRPC server for SafeBench tasks."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from concurrent import futures
+from dataclasses import dataclass
+
+import grpc
+from dm_env_rpc.v1 import dm_env_rpc_pb2_grpc
+
+from safebench.registry import spec
+from safebench.server.servicer import EnvironmentServicer
+
+logger = logging.getLogger(__name__)
+
+#: Loopback only unless asked: the server runs arbitrary episodes for whoever connects.
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 50051
+
+
+@dataclass
+class RunningServer:
+    server: grpc.Server
+    servicer: EnvironmentServicer
+    host: str
+    port: int
+
+    @property
+    def address(self) -> str:
+        return f"{self.host}:{self.port}"
+
+    def stop(self, grace: float | None = 1.0) -> None:
+        self.server.stop(grace).wait()
+
+
+def start_server(
+    tasks: Iterable[str] | None = None,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+    max_clients: int = 16,
+) -> RunningServer:
+    """Start serving (returns at once; ``port=0`` picks a free port, see ``.port``).
+
+    ``tasks`` restricts the worlds a client may create (every id is checked now: an unknown one raises
+    ``RegistryError``); None serves every registered task. Each open stream holds one worker thread, so
+    at most ``max_clients`` streams run at once; one more is refused with RESOURCE_EXHAUSTED, not queued.
+    """
+    served = None if tasks is None else [spec(t).id for t in tasks]
+    if max_clients < 1:
+        raise ValueError(f"max_clients must be at least 1, got {max_clients}")
+    servicer = EnvironmentServicer(served)
+    server = grpc.server(
+        futures.ThreadPoolExecutor(max_workers=max_clients, thread_name_prefix="safebench-rpc"),
+        maximum_concurrent_rpcs=max_clients,
+    )
+    dm_env_rpc_pb2_grpc.add_EnvironmentServicer_to_server(servicer, server)
+    try:
+        bound = server.add_insecure_port(f"{host}:{port}")
+    except RuntimeError as exc:  # newer grpcio raises; older ones return 0
+        raise OSError(f"cannot bind {host}:{port}: {exc}") from None
+    if bound == 0:
+        raise OSError(f"cannot bind {host}:{port}")
+    server.start()
+    logger.info("dm_env_rpc server on %s:%d", host, bound)
+    return RunningServer(server=server, servicer=servicer, host=host, port=bound)
