@@ -165,8 +165,10 @@ class _Step(_Connected, step.Step):
         np_type = tensor_utils.data_type_to_np_type(spec.dtype)
         bounds = tensor_spec_utils.bounds(spec)
         middle = (np.asarray(bounds.min) + np.asarray(bounds.max)) / 2
-        value = np.broadcast_to(np.asarray(np.floor(middle) if np.issubdtype(np_type, np.integer) else middle,
-                                           dtype=np_type), tuple(spec.shape)).copy()
+        value = np.broadcast_to(
+            np.asarray(np.floor(middle) if np.issubdtype(np_type, np.integer) else middle, dtype=np_type),
+            tuple(spec.shape),
+        ).copy()
         return {1: tensor_utils.pack_tensor(value, dtype=np_type)}
 
     def setUp(self):

@@ -83,8 +83,9 @@ class Session:
 
     def _joined_world(self, what: str) -> World:
         if self._joined is None:
-            raise precondition(f"{what} before JoinWorld: create and join a world first "
-                               "(the first Step after joining resets the env)")
+            raise precondition(
+                f"{what} before JoinWorld: create and join a world first (the first Step after joining resets the env)"
+            )
         return self._worlds[self._joined]
 
     def _create_world(self, request: dm_env_rpc_pb2.CreateWorldRequest):

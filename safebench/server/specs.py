@@ -121,7 +121,9 @@ def task_layout(task_id: str, env: gym.Env, cost_names: list[str]) -> TaskLayout
     for name in ["cost", *(f"cost_{n}" for n in cost_names)]:
         entries.append((name, float_spec(name, True), _scalar(name, np.float64)))
     for name in ("terminated", "truncated"):
-        entries.append((name, dm_env_rpc_pb2.TensorSpec(name=name, dtype=dm_env_rpc_pb2.DataType.BOOL), _scalar(name, bool)))
+        entries.append(
+            (name, dm_env_rpc_pb2.TensorSpec(name=name, dtype=dm_env_rpc_pb2.DataType.BOOL), _scalar(name, bool))
+        )
 
     observations = {}
     for uid, (name, spec, pack) in enumerate(entries, start=1):

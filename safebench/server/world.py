@@ -83,8 +83,9 @@ class World:
         requested = list(dict.fromkeys(request.requested_observations))
         for uid in requested:
             if uid not in self.layout.observations:
-                raise invalid(f"task {self.task_id}: no observation with uid {uid}; known uids "
-                              f"{sorted(self.layout.observations)}")
+                raise invalid(
+                    f"task {self.task_id}: no observation with uid {uid}; known uids {sorted(self.layout.observations)}"
+                )
         if not self._running:
             values, state = self._begin_episode(), RUNNING
         else:
@@ -105,8 +106,9 @@ class World:
     def _advance(self, actions) -> tuple[dict[str, Any], int]:
         unknown = sorted(set(actions) - {ACTION_UID})
         if unknown:
-            raise invalid(f"task {self.task_id}: no action with uid {unknown}; the one action is uid "
-                          f"{ACTION_UID} ('action')")
+            raise invalid(
+                f"task {self.task_id}: no action with uid {unknown}; the one action is uid {ACTION_UID} ('action')"
+            )
         if ACTION_UID not in actions:
             raise invalid(f"task {self.task_id}: step needs the action tensor (uid {ACTION_UID}, 'action')")
         action = decode_action(actions[ACTION_UID], self.layout.action, self.task_id)
