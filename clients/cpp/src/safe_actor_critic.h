@@ -15,9 +15,9 @@
 //           as advantages, divided by 1 + lambda so its scale stays put as lambda grows.
 // Multiplier, once per episode with J_c the episode's total cost and d the limit:
 //             lambda <- max(0, lambda + eta (J_c - d)).
-// Every step size is normalised by 1 + |phi|^2 (or |psi|^2) (normalised LMS), so a step size does not depend on
-// the scale of the observation; and the advantage is clipped so one large TD error cannot throw the
-// policy's mean far outside the action bounds.
+// Every step size is normalised by 1 + |phi|^2 (or |psi|^2: normalised LMS), so a step size does not
+// depend on the scale of the observation; and the advantage is clipped so one large TD error cannot
+// move the policy far in one step.
 #pragma once
 
 #include <cstdint>
