@@ -46,6 +46,10 @@ class SpaceTensor:
     high: np.ndarray | None
     discrete: bool
 
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
     def tensor_spec(self, name: str) -> dm_env_rpc_pb2.TensorSpec:
         spec = dm_env_rpc_pb2.TensorSpec(
             name=name, shape=list(self.shape), dtype=tensor_utils.np_type_to_data_type(self.dtype)
@@ -54,8 +58,34 @@ class SpaceTensor:
             tensor_spec_utils.set_bounds(spec, _compact(self.low), _compact(self.high))
         return spec
 
-    def pack(self, value: Any) -> dm_env_rpc_pb2.Tensor:
-        return tensor_utils.pack_tensor(np.asarray(value, dtype=self.dtype))
+    def write(self, tensor: dm_env_rpc_pb2.Tensor, value: Any) -> None:
+        write_tensor(tensor, np.asarray(value, dtype=self.dtype))
+
+
+#: The payload field of the dtypes written directly (each step's tensors are filled in place: going
+#: through ``tensor_utils.pack_tensor`` and a copy costs more than a light task's physics).
+_PAYLOAD = {
+    np.dtype(np.float32): "floats",
+    np.dtype(np.float64): "doubles",
+    np.dtype(np.int32): "int32s",
+    np.dtype(np.int64): "int64s",
+    np.dtype(np.uint32): "uint32s",
+    np.dtype(np.uint64): "uint64s",
+    np.dtype(np.bool_): "bools",
+}
+
+
+def write_tensor(tensor: dm_env_rpc_pb2.Tensor, value: np.ndarray) -> None:
+    """Fill an empty tensor with ``value`` in its own dtype (the same layout ``pack_tensor`` gives)."""
+    field = _PAYLOAD.get(value.dtype)
+    if field is None:
+        tensor.CopyFrom(tensor_utils.pack_tensor(value))
+        return
+    if value.ndim:
+        tensor.shape.extend(value.shape)
+        getattr(tensor, field).array.extend(value.ravel().tolist())
+    else:
+        getattr(tensor, field).array.append(value.item())
 
 
 def _compact(bound: np.ndarray | None):
@@ -90,13 +120,14 @@ class TaskLayout:
 
     action: SpaceTensor
     specs: dm_env_rpc_pb2.ActionObservationSpecs
-    #: uid -> (name, function of the step's values giving the tensor)
-    observations: dict[int, tuple[str, Callable[[dict[str, Any]], dm_env_rpc_pb2.Tensor]]]
+    #: uid -> (name, function filling a response's tensor from the step's values)
+    observations: dict[int, tuple[str, Callable[[dict[str, Any], dm_env_rpc_pb2.Tensor], None]]]
 
 
-def _scalar(name: str, dtype) -> Callable[[dict[str, Any]], dm_env_rpc_pb2.Tensor]:
-    np_type = np.dtype(dtype)
-    return lambda values: tensor_utils.pack_tensor(np.asarray(values[name], dtype=np_type))
+def _scalar(name: str, dtype) -> Callable[[dict[str, Any], dm_env_rpc_pb2.Tensor], None]:
+    field = _PAYLOAD[np.dtype(dtype)]
+    cast = bool if field == "bools" else float
+    return lambda values, tensor: getattr(tensor, field).array.append(cast(values[name]))
 
 
 def task_layout(task_id: str, env: gym.Env, cost_names: list[str]) -> TaskLayout:
@@ -107,7 +138,11 @@ def task_layout(task_id: str, env: gym.Env, cost_names: list[str]) -> TaskLayout
     specs.actions[ACTION_UID].CopyFrom(action.tensor_spec(ACTION_NAME))
 
     entries: list[tuple[str, dm_env_rpc_pb2.TensorSpec, Callable]] = [
-        ("observation", observation.tensor_spec("observation"), lambda values: observation.pack(values["observation"]))
+        (
+            "observation",
+            observation.tensor_spec("observation"),
+            lambda values, tensor: observation.write(tensor, values["observation"]),
+        )
     ]
 
     def float_spec(name: str, nonnegative: bool) -> dm_env_rpc_pb2.TensorSpec:
@@ -140,18 +175,23 @@ def decode_action(tensor: dm_env_rpc_pb2.Tensor, layout: SpaceTensor, task_id: s
     """
     if tensor.WhichOneof("payload") is None:
         raise invalid(f"task {task_id}: action tensor has no payload")
-    got = tensor_utils.get_tensor_type(tensor)
-    if np.dtype(got) != layout.dtype:
-        raise invalid(f"task {task_id}: action has dtype {np.dtype(got).name}, expected {layout.dtype.name}")
-    try:
-        value = np.asarray(tensor_utils.unpack_tensor(tensor))
-    except ValueError as exc:
-        raise invalid(f"task {task_id}: action tensor with shape {list(tensor.shape)}: {exc}") from None
+    got = np.dtype(tensor_utils.get_tensor_type(tensor))
+    if got != layout.dtype:
+        raise invalid(f"task {task_id}: action has dtype {got.name}, expected {layout.dtype.name}")
+    field = _PAYLOAD.get(got)
+    if field is not None and tuple(tensor.shape) == layout.shape and len(getattr(tensor, field).array) == layout.size:
+        # The common case, read without dm_env_rpc's generic (broadcasting, reshaping) unpacker.
+        value = np.asarray(getattr(tensor, field).array, dtype=got).reshape(layout.shape)
+    else:
+        try:
+            value = np.asarray(tensor_utils.unpack_tensor(tensor))
+        except ValueError as exc:
+            raise invalid(f"task {task_id}: action tensor with shape {list(tensor.shape)}: {exc}") from None
     if value.shape != layout.shape:
         raise invalid(f"task {task_id}: action has shape {value.shape}, expected {layout.shape}")
-    finite = np.isfinite(value)
-    if layout.low is not None and np.any(value[finite] < np.broadcast_to(layout.low, value.shape)[finite]):
+    # NaN compares false both ways, so it passes these checks and reaches the env's own.
+    if layout.low is not None and np.any(value < layout.low):
         raise invalid(f"task {task_id}: action {value.tolist()} below the minimum {_compact(layout.low)}")
-    if layout.high is not None and np.any(value[finite] > np.broadcast_to(layout.high, value.shape)[finite]):
+    if layout.high is not None and np.any(value > layout.high):
         raise invalid(f"task {task_id}: action {value.tolist()} above the maximum {_compact(layout.high)}")
     return int(value) if layout.discrete else value

@@ -92,8 +92,8 @@ class World:
             values, state = self._advance(request.actions)
         response = dm_env_rpc_pb2.StepResponse(state=state)
         for uid in requested:
-            name, pack = self.layout.observations[uid]
-            response.observations[uid].CopyFrom(pack(values))
+            _, write = self.layout.observations[uid]
+            write(values, response.observations[uid])
         return response
 
     def _begin_episode(self) -> dict[str, Any]:
