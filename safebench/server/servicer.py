@@ -162,7 +162,7 @@ class EnvironmentServicer(dm_env_rpc_pb2_grpc.EnvironmentServicer):
         with self._lock:
             return sum(s.world_count for s in self._sessions)
 
-    def Process(self, request_iterator: Iterator, context: grpc.ServicerContext):  # noqa: N802 (gRPC's name)
+    def Process(self, request_iterator: Iterator, context: grpc.ServicerContext):
         session = Session(self.served)
         with self._lock:
             self._sessions.add(session)
