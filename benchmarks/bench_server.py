@@ -13,7 +13,11 @@ RPC) and counted in the chunk time on both. On a shared machine other processes 
 side's figure is the 20th percentile of its per-step chunk times (medians reported too).
 ``ratio = rpc steps/s / in-process steps/s``.
 
-Run: ``python benchmarks/bench_server.py [--task ID ...] [--seconds 3] [--json out.json]``.
+With ``--cpp-client build/cpp/safe_actor_critic`` it also times the C++ client (``clients/cpp``) training
+on ``SafePendulum-v0`` for ``--cpp-episodes`` episodes through the same server: env steps per second of
+wall time, the agent's own updates included (they are a few dot products per step).
+
+Run: ``python benchmarks/bench_server.py [--task ID ...] [--seconds 3] [--cpp-client PATH] [--json out.json]``.
 """
 
 from __future__ import annotations
@@ -117,17 +121,42 @@ def bench(address: str, task_id: str, seconds: float, chunk: int, seed: int = 0)
     return row
 
 
+def bench_cpp(binary: str, address: str, episodes: int) -> dict:
+    t0 = time.perf_counter()
+    result = subprocess.run(
+        [binary, "--server", address, "--task", "SafePendulum-v0", "--episodes", str(episodes)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    elapsed = time.perf_counter() - t0
+    steps = sum(json.loads(line)["steps"] for line in result.stdout.splitlines())
+    return {
+        "task": "SafePendulum-v0",
+        "client": "C++ safe_actor_critic",
+        "steps": steps,
+        "wall_s": round(elapsed, 2),
+        "steps_per_s": round(steps / elapsed, 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", action="append", help="task id (repeatable)")
     parser.add_argument("--seconds", type=float, default=3.0, help="measured seconds per side and task")
     parser.add_argument("--chunk", type=int, default=50, help="steps per timed chunk")
+    parser.add_argument("--cpp-client", help="path of the built clients/cpp safe_actor_critic, to time it too")
+    parser.add_argument("--cpp-episodes", type=int, default=20)
     parser.add_argument("--json", help="write the rows here")
     args = parser.parse_args()
     tasks = args.task or ["SafePendulum-v0", "PandaReach-v0"]
-    proc, address = start_server_process(tasks)
+    served = sorted(set(tasks) | ({"SafePendulum-v0"} if args.cpp_client else set()))
+    proc, address = start_server_process(served)
+    cpp = None
     try:
         rows = [bench(address, task, args.seconds, args.chunk) for task in tasks]
+        if args.cpp_client:
+            cpp = bench_cpp(args.cpp_client, address, args.cpp_episodes)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -137,10 +166,14 @@ def main() -> None:
             f"{r['task']:<18}{r['in_process_steps_per_s']:>20.0f}{r['rpc_steps_per_s']:>18.0f}"
             f"{r['ratio']:>8.3f}{r['overhead_us']:>18.1f}"
         )
+    if cpp:
+        print(
+            f"C++ client on {cpp['task']}: {cpp['steps_per_s']:.0f} steps/s ({cpp['steps']} steps in {cpp['wall_s']} s)"
+        )
     if args.json:
         meta = {"python": platform.python_version(), "platform": platform.platform(), "grpcio": grpc.__version__}
         with open(args.json, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+            json.dump({"meta": meta, "rows": rows, "cpp_client": cpp}, f, indent=2)
 
 
 if __name__ == "__main__":

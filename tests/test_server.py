@@ -195,6 +195,22 @@ def test_the_default_host_is_loopback():
         running.stop(grace=None)
 
 
+def test_one_stream_too_many_is_refused_not_queued():
+    running = start_server(port=0, max_clients=1)
+    channels = [grpc.insecure_channel(running.address) for _ in range(2)]
+    try:
+        first = dm_connection.Connection(channels[0])
+        first.send(dm_env_rpc_pb2.LeaveWorldRequest())  # the first stream is open and served
+        with pytest.raises(grpc.RpcError) as refused:
+            dm_connection.Connection(channels[1]).send(dm_env_rpc_pb2.LeaveWorldRequest())
+        assert refused.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+        first.close()
+    finally:
+        for channel in channels:
+            channel.close()
+        running.stop(grace=None)
+
+
 def _wait_for(predicate, timeout: float = 20.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

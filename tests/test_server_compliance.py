@@ -24,7 +24,8 @@ _channel = None
 def live_server():
     # One channel for the module (closing a channel costs ~0.2 s); every test opens its own stream on it.
     global _server, _channel
-    _server = start_server(port=0)
+    # Room for streams the server has not finished closing while the next test opens its own.
+    _server = start_server(port=0, max_clients=64)
     _channel = grpc.insecure_channel(_server.address)
     grpc.channel_ready_future(_channel).result(timeout=10)
     yield _server

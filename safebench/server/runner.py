@@ -32,7 +32,18 @@ class RunningServer:
         return f"{self.host}:{self.port}"
 
     def stop(self, grace: float | None = 1.0) -> None:
+        """Stop serving: open streams are cancelled (their worlds closed) after ``grace`` seconds.
+
+        A server left running keeps its worker threads, and so the interpreter, alive at exit while a
+        client stream is open: stop it, or use it as a context manager.
+        """
         self.server.stop(grace).wait()
+
+    def __enter__(self) -> RunningServer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
 
 def start_server(
