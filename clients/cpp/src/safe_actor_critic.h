@@ -29,8 +29,8 @@ namespace safebench {
 
 struct SafeActorCriticConfig {
   double gamma = 0.99;        // discount of both critics
-  double actor_lr = 0.03;     // alpha_theta
-  double critic_lr = 0.1;     // TD step of both critics
+  double actor_lr = 0.01;     // alpha_theta
+  double critic_lr = 0.01;    // TD step of both critics (normalised)
   double sigma = 0.3;         // policy standard deviation (fixed)
   double lambda_lr = 0.01;    // eta
   double lambda_init = 0.0;   // lambda at the start
