@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "safebench.cli_training",
     "safebench.cli_report",
     "safebench.cli_calibrate",
+    "safebench.cli_serve",
 )
 
 
