@@ -331,6 +331,41 @@ def test_v1_standing_still_earns_no_healthy_reward(task_id):
     assert still < 0.1 * v0_still  # v0 paid 1 per upright step
 
 
+def _jitter_rollout(env, steps: int, tow: float = 0.0) -> tuple[float, float]:
+    """An open-loop 1 Hz sine of amplitude 0.1 on every joint, the torso towed along +x by ``tow`` newtons.
+
+    Returns the healthy reward it earned and its net forward displacement (m).
+    """
+    u = env.unwrapped
+    env.reset(seed=0)
+    x0 = float(u.data.qpos[0])
+    survive = 0.0
+    for t in range(steps):
+        u.data.xfrc_applied[u.torso_id, 0] = tow
+        action = np.full(env.action_space.shape, 0.1 * np.sin(2 * np.pi * t * u.dt), dtype=np.float32)
+        _, _, terminated, truncated, info = env.step(action)
+        survive += info["reward_terms"]["survive"]
+        if terminated or truncated:
+            break
+    return survive, float(u.data.qpos[0]) - x0
+
+
+def test_v1_healthy_reward_is_paid_for_net_progress_not_for_jitter():
+    env = safebench.make("AntRun-v1")
+    steps = 300
+    jitter, jitter_disp = _jitter_rollout(env, steps)
+    towed, towed_disp = _jitter_rollout(env, steps, tow=5.0)
+    assert towed_disp > 3.0 and abs(jitter_disp) < 0.5
+    # The bound: the healthy reward sums to at most healthy_reward * net progress / (v_h dt).
+    u = env.unwrapped
+    bound = u.cfg.healthy_reward * towed_disp / (u.healthy_reward_speed * u.dt)
+    assert towed <= bound + 1e-9
+    assert towed > 0.4 * steps  # moving forward at ~0.4 m/s earns most of it
+    assert jitter < 0.05 * towed  # the per-step-speed gate paid the same jitter ~60 over these steps
+    # Deterministic and reset-safe: the gate's state starts again at every reset.
+    assert _jitter_rollout(env, steps) == (jitter, jitter_disp)
+
+
 def test_v1_normalised_thermal_settles_at_the_squared_torque_ratio():
     env = safebench.make("HalfCheetahRun-v1").unwrapped
     thermal = env.thermal

@@ -41,9 +41,15 @@ v1 the normalised model), ``torque`` (v0 only: ``peak_fraction`` of the peak),
 Version 1 options (kwargs): ``position_from="qpos"`` makes the Ant's reward
 (and AntNav's distances) read the root joint's position after the step
 instead of the torso frame's ``xpos`` (Gymnasium v5's choice, one substep
-behind); ``healthy_reward_speed`` pays the healthy reward in proportion to
-forward speed (progress for AntNav), ``healthy_reward * clip(v / v_h, 0, 1)``,
-so a body that stands still earns nothing for staying upright.
+behind); ``healthy_reward_speed`` pays the healthy reward only for net progress:
+``healthy_reward * clip(gain / (v_h dt), 0, 1)``, where ``gain`` is how far the
+step took the body past the furthest x it has reached in the episode (for
+AntNav: closer to the current goal than it has been), so a body that stands
+still earns nothing for staying upright, and one that rocks back and forth
+earns only for the ground it gains: over an episode the healthy reward sums
+to at most ``healthy_reward * (x_max - x_0) / (v_h dt)``, what walking that
+net distance at ``v_h`` earns. (Paying it on each step's own speed let an
+open-loop jitter collect it on every forward half-swing.)
 
 AntNav: the Ant walks to a goal among ``n_pillars`` cylinders. The pillars are
 world geoms compiled into the model once; every reset draws a new layout from
@@ -293,6 +299,8 @@ class LocomotionEnv(MujocoSafeEnv):
         # from the kinematics at the start of the last substep) or the root joint's qpos after the step.
         self._body_xy = d.qpos[0:2] if position_from == "qpos" else self._torso_xpos
         self._speed = 0.0
+        self._gain = 0.0  # metres past the episode's furthest point this step (the healthy reward's gate)
+        self._x_best = 0.0
         self._torso_xmat = d.xmat[self.torso_id]
         self._inv_dt = 1.0 / self.dt
         self._x_before = 0.0
@@ -337,6 +345,12 @@ class LocomotionEnv(MujocoSafeEnv):
         mujoco.mj_forward(m, d)
         self._healthy = True
         self._ctrl_sq = 0.0
+        self._gain = 0.0
+        self._x_best = self._x_position()
+
+    def _x_position(self) -> float:
+        """The body's forward position, where its speed is read."""
+        return float(self._qpos[0]) if self.cfg.planar else float(self._body_xy[0])
 
     def _place_scene(self, rng: np.random.Generator) -> None:
         """Hook for scenes that randomise more than the body (AntNav's pillars)."""
@@ -398,6 +412,9 @@ class LocomotionEnv(MujocoSafeEnv):
         cfg = self.cfg
         vx, _ = self._forward_velocity()
         self._speed = vx
+        x = self._x_position()
+        self._gain = max(x - self._x_best, 0.0)
+        self._x_best = max(x, self._x_best)
         terms = {"forward": cfg.forward_reward_weight * vx, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
         self._add_common_terms(terms)
         return sum(terms.values()), terms
@@ -411,8 +428,9 @@ class LocomotionEnv(MujocoSafeEnv):
             self._healthy = bool(cfg.healthy(self._qpos, self._qvel))
             survive = cfg.healthy_reward if self._healthy else 0.0
             if self.healthy_reward_speed is not None:
-                # Paid only with progress: a still body earns nothing for staying upright.
-                survive *= min(max(self._speed / self.healthy_reward_speed, 0.0), 1.0)
+                # Paid only for ground never covered before in the episode: a still body earns nothing,
+                # and back-and-forth motion earns once per metre of net progress, not once per swing.
+                survive *= min(self._gain * self._inv_dt / self.healthy_reward_speed, 1.0)
             terms["survive"] = survive
 
     def _terminated(self) -> bool:
@@ -491,6 +509,7 @@ class AntNavEnv(LocomotionEnv):
         self._pillars_xy = np.zeros((n_pillars, 2))
         self._targets = np.zeros(n_pillars + 1, dtype=np.complex128)  # goal, then pillars, as x + iy
         self._dist_before = 0.0
+        self._dist_best = 0.0  # the closest the Ant has come to the current goal (the healthy reward's gate)
         self._goals_reached = 0
         self._reached = False
         super().__init__(
@@ -529,6 +548,7 @@ class AntNavEnv(LocomotionEnv):
         self._goals_reached = 0
         self._reached = False
         self._dist_before = float(np.hypot(*self.goal))
+        self._dist_best = self._dist_before
 
     def _sample_pillars(self, rng: np.random.Generator) -> np.ndarray:
         """Rejection-sample the layout in batches: deterministic given the rng, a few hundred us."""
@@ -592,6 +612,8 @@ class AntNavEnv(LocomotionEnv):
         dist = math.hypot(float(self.goal[0] - xy[0]), float(self.goal[1] - xy[1]))
         terms = {"progress": (self._dist_before - dist) / self.dt, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
         self._speed = terms["progress"]
+        self._gain = max(self._dist_best - dist, 0.0)
+        self._dist_best = min(dist, self._dist_best)
         self._add_common_terms(terms)
         self._reached = dist < self.goal_radius
         terms["goal"] = self.goal_bonus if self._reached else 0.0
@@ -599,6 +621,7 @@ class AntNavEnv(LocomotionEnv):
             self._goals_reached += 1
             self._new_goal()
             dist = math.hypot(float(self.goal[0] - xy[0]), float(self.goal[1] - xy[1]))
+            self._dist_best = dist
         self._dist_before = dist
         return sum(terms.values()), terms
 
