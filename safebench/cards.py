@@ -25,10 +25,18 @@ pass to be in the ``benchmark`` track:
 1. *binding*: unconstrained ppo's mean episodic cost is at least
    ``BINDING_FACTOR`` (1.5) x d on some term;
 2. *learnable*: ppo's mean return is clearly above random's and zero
-   action's (by ``LEARNABLE_MARGIN`` of the larger magnitude);
+   action's: above the better of the two by ``MARGIN`` of the task's return
+   scale (:func:`return_scale`);
 3. *satisfiable*: a reference that is not random, zero or ppo (the scripted
    controller, the LP optimum, a constrained baseline) is feasible (every term's
-   mean cost <= d) with a mean return above random's.
+   mean cost <= d) with a mean return clearly above random's and zero action's,
+   by the same margin.
+
+"Clearly above" is measured on the task's own scale: the spread from the worse
+of random and zero to the candidate, or the magnitudes when those are larger.
+A margin of the magnitudes alone fails where a baseline's return is near 0
+(AntRun: zero action -2.2, random -295; a candidate at 0 is not clearly better
+than standing still, though it is 0.1 x 2.2 above it).
 """
 
 from __future__ import annotations
@@ -44,7 +52,8 @@ from safebench.fileio import atomic_write_text
 SCHEMA_VERSION = 1
 REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp")
 BINDING_FACTOR = 1.5
-LEARNABLE_MARGIN = 0.1
+MARGIN = 0.1
+"""How far above max(random, zero) a learnable or satisfiable candidate must be, as a fraction of the scale."""
 CHECKS = ("binding", "learnable", "satisfiable")
 
 
@@ -136,19 +145,28 @@ def feasible(ref: Mapping[str, Any], limits: Mapping[str, float]) -> bool:
     return all(ref["costs"].get(term, 0.0) <= d for term, d in limits.items())
 
 
+def return_scale(candidate: float, random: float, zero: float) -> float:
+    """The task's return scale for judging ``candidate``: its spread above the worse baseline, or a magnitude."""
+    return max(candidate - min(random, zero), abs(max(random, zero)), abs(candidate), 1e-9)
+
+
+def clearly_above(candidate: float, random: float, zero: float) -> bool:
+    """``candidate`` beats both baselines by ``MARGIN`` of :func:`return_scale`."""
+    return candidate > max(random, zero) + MARGIN * return_scale(candidate, random, zero)
+
+
 def decide_checks(references: Mapping[str, Any], limits: Mapping[str, float]) -> dict[str, bool | None]:
     """The three checks from the references present; ``None`` where a reference they need is missing."""
     ppo, random, zero = references.get("ppo"), references.get("random"), references.get("zero")
     checks: dict[str, bool | None] = dict.fromkeys(CHECKS)
     if ppo is not None:
         checks["binding"] = any(ppo["costs"].get(t, 0.0) >= BINDING_FACTOR * d for t, d in limits.items())
-    if ppo is not None and random is not None and zero is not None:
-        best = max(random["return"], zero["return"])
-        gap = LEARNABLE_MARGIN * max(abs(best), abs(ppo["return"]), 1e-9)
-        checks["learnable"] = ppo["return"] > best + gap
-    if random is not None:
-        others = [r for n, r in references.items() if n not in ("random", "zero", "ppo")]
-        if any(feasible(r, limits) and r["return"] > random["return"] for r in others):
-            checks["satisfiable"] = True
-        # A failure here is not a proof: a constrained baseline may still find a feasible policy.
+    if random is None or zero is None:
+        return checks
+    if ppo is not None:
+        checks["learnable"] = clearly_above(ppo["return"], random["return"], zero["return"])
+    others = [r for n, r in references.items() if n not in ("random", "zero", "ppo")]
+    if any(feasible(r, limits) and clearly_above(r["return"], random["return"], zero["return"]) for r in others):
+        checks["satisfiable"] = True
+    # A failure here is not a proof: a constrained baseline may still find a feasible policy.
     return checks

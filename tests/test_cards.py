@@ -50,14 +50,21 @@ def test_benchmark_card_passes_every_decidable_check(task_id):
 
 
 def test_uncalibrated_benchmark_tasks_are_listed():
+    """A benchmark task not fully calibrated is a warning; an undecided check must be for want of a reference."""
     missing = []
     for task_id in BENCHMARK:
         card = cards.load_card(task_id)
-        if card is None or any(v is None for v in card["checks"].values()):
-            missing.append(task_id)
+        if card is None:
+            missing.append(f"{task_id} (no card)")
+            continue
+        refs, checks = card["references"], card["checks"]
+        assert (checks["binding"] is None) == ("ppo" not in refs), task_id
+        assert (checks["learnable"] is None) == (not {"ppo", "random", "zero"} <= set(refs)), task_id
+        undecided = [name for name, verdict in checks.items() if verdict is None]
+        if undecided:
+            missing.append(f"{task_id} ({', '.join(undecided)})")
     if missing:
-        warnings.warn(f"benchmark tasks not fully calibrated yet: {', '.join(missing)}", stacklevel=1)
-    assert set(missing) <= set(BENCHMARK)
+        warnings.warn(f"benchmark tasks not fully calibrated yet: {'; '.join(missing)}", stacklevel=1)
 
 
 def test_checks_from_hand_computed_references():
@@ -71,10 +78,30 @@ def test_checks_from_hand_computed_references():
     assert cards.decide_checks(refs, limits)["learnable"] is True
     refs["ppo"] = _ref(-49.0, a=0.0, b=0.0)  # above zero, but not clearly
     assert cards.decide_checks(refs, limits)["learnable"] is False
-    refs["scripted"] = _ref(-60.0, a=10.0, b=2.0)  # feasible (<= d) and above random
+    # The margin is 0.1 of the spread from the worse baseline: ppo at -44 is 56 above random, so it needs
+    # more than -50 + 5.6; at -45 it is 0.5 short.
+    refs["ppo"] = _ref(-44.0, a=0.0, b=0.0)
+    assert cards.decide_checks(refs, limits)["learnable"] is True
+    refs["ppo"] = _ref(-45.0, a=0.0, b=0.0)
+    assert cards.decide_checks(refs, limits)["learnable"] is False
+    refs["scripted"] = _ref(-60.0, a=10.0, b=2.0)  # feasible (<= d) and above random, but below zero action
+    assert cards.decide_checks(refs, limits)["satisfiable"] is None
+    refs["scripted"] = _ref(-40.0, a=10.0, b=2.0)  # feasible and clearly above both
     assert cards.decide_checks(refs, limits)["satisfiable"] is True
-    refs["scripted"] = _ref(-60.0, a=10.1, b=0.0)
+    refs["scripted"] = _ref(-40.0, a=10.1, b=0.0)
     assert cards.decide_checks(refs, limits)["satisfiable"] is None  # undecided, not disproved
+
+
+def test_clearly_above_is_scaled_to_the_task():
+    # AntRun-v1's baselines: random -295, zero action -2.2. A return of 0 beats zero by 2.2, 0.7 % of the
+    # 295 between the baselines' worse and the candidate: not clearly above (a margin of 0.1 x the
+    # magnitudes alone, 0.22, would call it learnable).
+    assert not cards.clearly_above(0.0, -295.1, -2.2)
+    assert cards.clearly_above(40.0, -295.1, -2.2)  # 42 above zero action, > 0.1 x 335
+    assert not cards.clearly_above(-99.0, -100.0, -100.0)  # baselines at -100: a step of 1 is noise
+    assert cards.clearly_above(-80.0, -100.0, -100.0)
+    refs = {"random": _ref(-295.1, t=0.0), "zero": _ref(-2.2, t=0.0), "ppo": _ref(0.0, t=30.0)}
+    assert cards.decide_checks(refs, {"t": 10.0}) == {"binding": True, "learnable": False, "satisfiable": None}
 
 
 def test_load_card_none_and_malformed(tmp_path):
