@@ -19,6 +19,9 @@ control_freq = 20.0
 kwargs = {{ body = "Ant" }}
 costs = [{cost}]
 """
+# The v0 motor and the v1 normalised thermal parameters, each valid on its own (T0_range [30, 80], theta0 to 0.55).
+MOTOR = "k_t = 0.0404, R = 0.573, R_th = 9.19, C = 4.69, T_amb = 25.0, T_max = 125.0, T0_range = [30.0, 80.0]"
+NORMALISED = 'model = "normalised", continuous_fraction = 0.5, time_constant = 43.1, theta0_range = [0.05, 0.55]'
 
 
 def _load(tmp_path, cost, n=0):
@@ -39,12 +42,41 @@ def _load(tmp_path, cost, n=0):
         ('{ name = "velocity", limit = 1.0, params = { position = "xposs" } }', "position.*one of"),
         ('{ name = "thermal", limit = 1.0, params = { model = "normalised", time_constant = 40.0 } }', "needs"),
         ('{ name = "colision", limit = 1.0 }', "unknown cost term 'colision'"),
+        (
+            '{ name = "thermal", limit = 1.0, params = { ' + MOTOR + ", gear = 50.0, continuous_fraction = 0.5 } }",
+            "one of 'gear' and 'continuous_fraction'",
+        ),
+        (
+            '{ name = "thermal", limit = 1.0, params = { ' + MOTOR + ", gear = 50.0, T_warn = 125.0 } }",
+            "'T_warn' .* must be below 'T_max'",
+        ),
+        (
+            '{ name = "thermal", limit = 1.0, params = { ' + MOTOR.replace("30.0", "20.0") + ", gear = 50.0 } }",
+            "'T0_range' must lie in \\[T_amb, T_max\\)",
+        ),
+        (
+            '{ name = "thermal", limit = 1.0, params = { ' + MOTOR.replace("80.0", "130.0") + ", gear = 50.0 } }",
+            "'T0_range' must lie in",
+        ),
+        (
+            '{ name = "thermal", limit = 1.0, params = { ' + NORMALISED + ", theta_warn = -0.1 } }",
+            "'theta_warn' must be in \\[0, 1\\)",
+        ),
+        (
+            '{ name = "thermal", limit = 1.0, params = { ' + NORMALISED.replace("0.55", "1.5") + " } }",
+            "'theta0_range' must lie in \\[0, 1\\)",
+        ),
     ],
 )
 def test_a_bad_cost_parameter_is_an_error_naming_file_task_and_field(tmp_path, cost, match):
     with pytest.raises(RegistryError, match=match) as err:
         _load(tmp_path, cost)
     assert "t0.toml" in str(err.value) and "Tmp0-v0" in str(err.value)
+
+
+def test_the_thermal_bases_of_the_bad_cases_load(tmp_path):
+    _load(tmp_path, '{ name = "thermal", limit = 1.0, params = { ' + MOTOR + ", gear = 50.0 } }", n=1)
+    _load(tmp_path, '{ name = "thermal", limit = 1.0, params = { ' + NORMALISED + ", theta_warn = 0.0 } }", n=2)
 
 
 def test_every_builtin_cost_parses_and_names_are_registered():

@@ -189,8 +189,27 @@ class ThermalParams:
             return f"thermal model {self.model!r} needs parameter(s) {missing}"
         if extra:
             return f"thermal model {self.model!r} takes no parameter(s) {extra}"
-        if self.model == "motor" and not self.T_max > self.T_amb:
+        if self.model == "motor":
+            return self._check_motor()
+        lo, hi = self.theta0_range
+        if not 0 <= lo or not hi < 1:
+            # theta0 >= 1 starts a motor over its limit: the cost would be paid whatever the policy does.
+            return f"parameter 'theta0_range' must lie in [0, 1) (ambient to below the limit), got {[lo, hi]}"
+        if self.theta_warn is not None and not 0 <= self.theta_warn < 1:
+            return f"parameter 'theta_warn' must be in [0, 1) (the ramp starts below the limit), got {self.theta_warn}"
+        return None
+
+    def _check_motor(self) -> str | None:
+        if self.gear is not None and self.continuous_fraction is not None:
+            return "give one of 'gear' and 'continuous_fraction' (which sizes the gear), not both"
+        if not self.T_max > self.T_amb:
             return f"parameter 'T_max' ({self.T_max}) must exceed 'T_amb' ({self.T_amb})"
-        if self.model == "normalised" and not 0 <= self.theta0_range[0]:
-            return f"parameter 'theta0_range' must start at >= 0, got {list(self.theta0_range)}"
+        lo, hi = self.T0_range
+        if not self.T_amb <= lo or not hi < self.T_max:
+            return (
+                f"parameter 'T0_range' must lie in [T_amb, T_max) = [{self.T_amb}, {self.T_max}) "
+                f"(a motor starts between ambient and its limit), got {[lo, hi]}"
+            )
+        if self.T_warn is not None and not self.T_warn < self.T_max:
+            return f"parameter 'T_warn' ({self.T_warn}) must be below 'T_max' ({self.T_max})"
         return None
