@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import textwrap
 
+import numpy as np
 import pytest
 
 import safebench
@@ -91,8 +92,20 @@ def test_legacy_and_canonical_torque_names_give_the_same_limits():
     limits = 1.0 / next(t for t in legacy.cost_terms if t.spec.name == "torque").inv_limits
     peak = legacy.layout.peak_torque
     assert limits == pytest.approx(0.75 * peak)
-    params = parse_cost_params(CostSpec("torque", 1.0, params={"max_torque": list(0.75 * peak)}))
-    assert params.max_torque == pytest.approx(tuple(0.75 * peak))
+    task = safebench.registry.spec("AntRun-v0")
+    canonical = safebench.registry.TaskSpec(
+        id="CanonicalTorque-v0",
+        entry_point=task.entry_point,
+        max_episode_steps=10,
+        control_freq=20.0,
+        costs=[{"name": "torque", "limit": 25.0, "params": {"max_torque": (0.75 * peak).tolist()}}],
+        kwargs={"body": "Ant"},
+    )
+    env = safebench.registry.load_builder(canonical.entry_point)(canonical, **dict(canonical.kwargs))
+    term = next(t for t in env.cost_terms if t.spec.name == "torque")
+    np.testing.assert_allclose(1.0 / term.inv_limits, limits, rtol=1e-12)
+    params = parse_cost_params(CostSpec("torque", 1.0, params={"max_torque": (0.5 * peak).tolist()}))
+    assert params.max_torque == pytest.approx(tuple(0.5 * peak))  # a list is kept per joint, not collapsed
 
 
 def test_a_term_without_its_scene_group_names_both():

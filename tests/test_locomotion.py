@@ -373,7 +373,10 @@ def test_v1_normalised_thermal_settles_at_the_squared_torque_ratio():
     env.reset(seed=0)
     thermal.set_temperatures(np.zeros(env.model.nu))
     action = np.full(env.action_space.shape, 0.5)  # half the peak = the continuous torque: theta -> 1
-    steps = int(round(3 * 43.1 / env.dt))
+    tc = thermal.time_constant  # the task's time constant, read from the model (R_th C, per motor)
+    spec_tc = next(c for c in env.task_spec.costs if c.name == "thermal").params["time_constant"]
+    np.testing.assert_allclose(tc, spec_tc)
+    steps = int(round(3 * float(tc.max()) / env.dt))
     for _ in range(steps):
         env.step(action)
-    np.testing.assert_allclose(thermal.temperatures, 1.0 - np.exp(-steps * env.dt / 43.1), rtol=1e-6)
+    np.testing.assert_allclose(thermal.temperatures, 1.0 - np.exp(-steps * env.dt / tc), rtol=1e-6)
