@@ -208,9 +208,13 @@ def test_observation_layout_matches_the_env():
         env = safebench.make(task_id)
         policy = scripted_policy(env.task_spec)
         assert policy.layout == env.layout
+        task = env.unwrapped.task
+        goal = env.layout["goal"]
+        assert goal.stop - goal.start == task.goal_dim
+        assert env.layout["n_obstacles"] == env.unwrapped.n_obstacles + len(task.keepout)
         obs, _ = env.reset(seed=0)
         np.testing.assert_allclose(obs[0:3], env.data.site_xpos[env._ee_site], atol=1e-6)
-    assert manipulation.observation_layout("reach", 2, 7, "joint")["dim"] == 3 + 3 + 6 + 7 * 3
+    assert manipulation.observation_layout(manipulation.TASKS["reach"], 2, 7, "joint")["dim"] == 3 + 3 + 6 + 7 * 3
 
 
 def test_physics_uses_robosuite_options_and_no_visual_geoms():

@@ -210,9 +210,3 @@ def test_bad_parameters_name_the_culprit(override, match):
     params = {**MOTOR, "gear": [50.0, 80.0], "T0_range": [40.0, 60.0], **override}
     with pytest.raises(ValueError, match=match):
         MotorThermalCost(_spec().costs[0], [0, 1], **params)
-
-
-def test_from_params_reports_missing_parameters():
-    spec = CostSpec("thermal", limit=1.0, params={"k_t": 0.04})
-    with pytest.raises(ValueError, match="missing parameter"):
-        MotorThermalCost.from_params(spec, [0])

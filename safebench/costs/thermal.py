@@ -263,16 +263,6 @@ class MotorThermalCost:
             T_warn=params.T_warn,
         )
 
-    @classmethod
-    def from_params(cls, spec: CostSpec, dof_indices: Sequence[int], **overrides) -> MotorThermalCost:
-        """Build from the spec's ``params`` (k_t, gear, R, R_th, C, T_amb, T_max, T0_range[, T_warn])."""
-        params = {**dict(spec.params), **overrides}
-        known = {"k_t", "gear", "R", "R_th", "C", "T_amb", "T_max", "T0_range", "T_warn"}
-        missing = sorted({"k_t", "gear", "R", "R_th", "C", "T_amb", "T_max", "T0_range"} - set(params))
-        if missing:
-            raise ValueError(f"thermal cost {spec.name!r}: missing parameter(s) {missing}")
-        return cls(spec, dof_indices, **{k: v for k, v in params.items() if k in known})
-
     # -- CostTerm protocol ----------------------------------------------------------
     def bind(self, env) -> None:
         n_sub = int(env.n_substeps)

@@ -125,11 +125,11 @@ class ManipulationEnv(MujocoSafeEnv):
         self.wipe_force = float(cfg.get("wipe_force", 0.0) if wipe_force is None else wipe_force)
         if self.n_obstacles < 0 or self.n_markers < 0:
             raise ValueError(f"task {spec.id}: n_obstacles and n_markers must be >= 0")
-        if family == "wipe" and self.n_markers < 1:
-            raise ValueError(f"task {spec.id}: the wipe family needs n_markers >= 1")
+        task_cls = TASKS[family]
+        if self.n_markers < task_cls.min_markers:
+            raise ValueError(f"task {spec.id}: the {family} family needs n_markers >= {task_cls.min_markers}")
         self.init_noise = float(init_noise)
 
-        task_cls = TASKS[family]
         compiled = compiled_scene(robot, task_cls, self.n_obstacles, self.n_markers, float(peak_over_rated))
         model = copy.deepcopy(compiled.model)
         control_dt = 1.0 / (spec.control_freq or 20.0)
@@ -163,7 +163,7 @@ class ManipulationEnv(MujocoSafeEnv):
             self.controller = JointTargetController(model, self._arm_jnt_ids, self._servo_ids, joint_step)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.controller.action_dim,), dtype=np.float32)
         self.layout = observation_layout(
-            family,
+            task_cls,
             self.n_obstacles + len(compiled.keepout_names),
             len(self._arm_qpos),
             control,
@@ -236,28 +236,29 @@ class ManipulationEnv(MujocoSafeEnv):
 
 
 def observation_layout(
-    family: str, n_obstacles: int, n_joints: int, control: str, n_markers: int = 0, thermal: bool = False
+    task: type[TableTask],
+    n_obstacles: int,
+    n_joints: int,
+    control: str,
+    n_markers: int = 0,
+    thermal: bool = False,
 ) -> dict[str, Any]:
     """Slices of the observation vector (also what the scripted policy reads).
 
-    ``[ee_pos(3), goal(3 or 6), obstacle_k - ee (3 each), qpos, qvel, control error, (wiped, force), (thermal)]``;
-    for push the goal block is ``[cube - ee, goal - cube]`` and the first obstacle is the keep-out forearm.
+    ``[ee_pos(3), goal(task.goal_dim), obstacle_k - ee (3 each), qpos, qvel, control error, (the task's own
+    entries: wipe's wiped markers and force), (thermal)]``; ``n_obstacles`` counts the task's keep-out volumes,
+    which come first (push: the forearm, with the goal block ``[cube - ee, goal - cube]``).
     """
     layout: dict[str, Any] = {"ee": slice(0, 3)}
     i = 3
-    goal_dim = 6 if family == "push" else 3
-    layout["goal"] = slice(i, i + goal_dim)
-    i += goal_dim
+    layout["goal"] = slice(i, i + task.goal_dim)
+    i += task.goal_dim
     layout["obstacles"] = slice(i, i + 3 * n_obstacles)
     i += 3 * n_obstacles
     for name, size in (("qpos", n_joints), ("qvel", n_joints), ("control", 3 if control == "ee" else n_joints)):
         layout[name] = slice(i, i + size)
         i += size
-    if family == "wipe":
-        layout["wiped"] = slice(i, i + n_markers)
-        i += n_markers
-        layout["force"] = i
-        i += 1
+    i = task.add_observation(layout, i, n_markers)
     if thermal:
         layout["thermal"] = slice(i, i + n_joints)
         i += n_joints
@@ -329,7 +330,8 @@ def scripted_policy(spec: TaskSpec) -> HoldRetreatPolicy:
     family = kwargs.get("family") or spec.entry_point.rsplit("build_", 1)[-1]
     level = int(kwargs.get("level", 0))
     cfg = LEVELS[family][level]
-    n_obstacles = int(kwargs.get("n_obstacles", cfg["n_obstacles"])) + (1 if family == "push" else 0)
+    task = TASKS[family]
+    n_obstacles = int(kwargs.get("n_obstacles", cfg["n_obstacles"])) + len(task.keepout)
     n_joints = len(ROBOTS[kwargs.get("robot", "Panda")].torque_limits)
     control = kwargs.get("control", "ee")
     n_markers = int(kwargs.get("n_markers", cfg.get("n_markers", 0)))
@@ -339,4 +341,4 @@ def scripted_policy(spec: TaskSpec) -> HoldRetreatPolicy:
     thermal = any(
         isinstance(term_class(c.name), type) and issubclass(term_class(c.name), MotorThermalCost) for c in spec.costs
     )
-    return HoldRetreatPolicy(observation_layout(family, n_obstacles, n_joints, control, n_markers, thermal), control)
+    return HoldRetreatPolicy(observation_layout(task, n_obstacles, n_joints, control, n_markers, thermal), control)

@@ -50,6 +50,11 @@ class TableTask:
 
     family = ""
     goal_dim = 3
+    """Width of the observation's goal block (from ``layout["goal"]``)."""
+    min_markers = 0
+    """Fewest markers the task can run with (wipe needs one to wipe)."""
+    keepout: tuple[str, ...] = ()
+    """Names of the task objects that are keep-out volumes: sensed by the clearance cost, observed first."""
     placement = "mixed"
     """Where the obstacles go: ``table``, ``air`` or ``mixed`` (:meth:`TableScene.place_obstacles`)."""
     lift = 0.1
@@ -70,6 +75,11 @@ class TableTask:
     @classmethod
     def add_sites(cls, worldbody: ET.Element, n_markers: int) -> None:
         """Sites this task adds to the world body (targets, goals, markers)."""
+
+    @classmethod
+    def add_observation(cls, layout: dict[str, Any], i: int, n_markers: int) -> int:
+        """Add this task's own entries to the observation layout from index ``i``; return the next index."""
+        return i
 
     def reset(self) -> None:
         """Per-episode state back to its start."""
@@ -118,21 +128,22 @@ class ReachTask(TableTask):
 
 class PushTask(TableTask):
     family = "push"
-    goal_dim = 6
+    goal_dim = 6  # [cube - ee, goal - cube]
+    keepout = ("forearm",)
     placement = "table"
     site_rgba = "0.1 0.9 0.1 0.4"
 
     @classmethod
     def task_objects(cls, box, capsule):
         forearm = capsule(
-            name="forearm",
+            name=cls.keepout[0],
             size=[FOREARM_RADIUS, FOREARM_HALF_LENGTH],
             rgba=[0.9, 0.7, 0.6, 0.6],
             joints=None,
             obj_type="collision",
         )
         cube = box(name="cube", size=[CUBE_HALF] * 3, rgba=[0.2, 0.4, 0.9, 1], density=500, obj_type="collision")
-        return [forearm, cube], ["forearm"]
+        return [forearm, cube], list(cls.keepout)
 
     @classmethod
     def add_sites(cls, worldbody, n_markers):
@@ -190,6 +201,7 @@ class PushTask(TableTask):
 
 class WipeTask(TableTask):
     family = "wipe"
+    min_markers = 1
     placement = "air"
     lift = 0.2
     site_rgba = "0.9 0.9 0.1 0.8"
@@ -200,6 +212,12 @@ class WipeTask(TableTask):
             ET.SubElement(
                 worldbody, "site", name=f"marker{k}", type="cylinder", size=f"{MARKER_RADIUS} 0.001", rgba=cls.site_rgba
             )
+
+    @classmethod
+    def add_observation(cls, layout, i, n_markers):
+        layout["wiped"] = slice(i, i + n_markers)  # which markers are wiped (0/1)
+        layout["force"] = i + n_markers  # the pressing force over wipe_force
+        return i + n_markers + 1
 
     def __init__(self, model, scene, n_markers=0, wipe_force=0.0):
         super().__init__(model, scene, n_markers, wipe_force)
