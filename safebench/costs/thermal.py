@@ -76,12 +76,20 @@ page of parts 651614-651621): terminal resistance 0.573 ohm, torque constant
 winding-housing: ``R_th = 9.19 K/W`` from winding to ambient), thermal time
 constants 43.1 s (winding) and 127 s (motor), max winding temperature
 125 deg C, datasheet ambient 25 deg C. The single node takes the winding's
-time constant, ``C = 43.1 s / 9.19 K/W = 4.69 J/K``: it heats as fast as the
-winding does and settles where the whole motor does, so it over- rather than
-under-estimates the winding temperature in between (the safe side for a
-limit). The copper resistance's rise with temperature (+0.39 %/K) is
-neglected, which makes the model optimistic close to ``T_max``; ``T_warn`` and
-the limit ``d`` leave room for it.
+time constant, ``C = 43.1 s / 9.19 K/W = 4.69 J/K``, and settles where the
+whole motor does. Against a two-node model (winding -> housing 6.64 K/W with
+the winding's 43.1 s, housing -> ambient 2.55 K/W with the motor's 127 s; both
+nodes starting in the steady state of ``T0``, integrated numerically) it errs
+on the safe side only while the winding heats: under a load heavier than the
+one that warmed it, the single node over-reads the winding, by up to about
+0.2 x (T_ss - T0) some 85 s in. Under a lighter load, while a warm winding
+cools, the single node sheds the housing's heat at the winding's pace and
+*under*-reads the winding, by up to about 0.2 x (T0 - T_ss) some 85 s in: 5 K
+for a motor starting at 100 deg C under half its continuous power, 11 K for
+one starting at 80 deg C unloaded. A load that follows such a cool-down starts
+from too cool a state; neither ``T_warn`` nor the limit ``d`` was sized for
+that. The copper resistance's rise with temperature (+0.39 %/K) is neglected,
+which also makes the model optimistic close to ``T_max``.
 """
 
 from __future__ import annotations
