@@ -1,7 +1,9 @@
 """Scoring a policy on a task's evaluation seeds, producing one result record.
 
 The env and its cost counters stay in this process; the policy only sees
-observations (a sandboxed trusted policy gets them over a pipe). Seeds come
+observations (a sandboxed trusted policy gets them over a pipe), and a
+stochastic policy gets a generator per episode, :func:`episode_rng` of the
+episode's env seed, through ``reset(rng=...)``. Seeds come
 from :func:`safebench.seeding.evaluation_seeds` (disjoint from training
 seeds by construction); the number of episodes is the task's
 ``eval_episodes`` unless overridden.
@@ -46,6 +48,7 @@ from safebench import results
 from safebench.env import MAX_STEP_COST
 from safebench.policy.errors import PolicyFailure, PolicyInvalidAction
 from safebench.policy.loader import LoadedPolicy, load_policy
+from safebench.policy.sampling import reset_policy
 from safebench.policy.sandbox import SandboxLimits
 from safebench.registry import TaskSpec, load_builder, spec
 from safebench.seeding import evaluation_seeds
@@ -53,6 +56,13 @@ from safebench.seeding import evaluation_seeds
 logger = logging.getLogger(__name__)
 
 ACTION_TOLERANCE = 1e-6
+#: Spawn key of the per-episode policy generator: distinct from the env's own stream of the same seed.
+_POLICY_RNG_KEY = 0x90C1
+
+
+def episode_rng(seed: int) -> np.random.Generator:
+    """The generator a stochastic policy gets for the episode with env seed ``seed`` (``reset(rng=...)``)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(_POLICY_RNG_KEY,)))
 
 
 def task_for(task: str | TaskSpec, max_episode_steps: int | None = None) -> TaskSpec:
@@ -122,7 +132,7 @@ def run_episode(
         return default, f"{type(exc).__name__}: {exc}"
 
     try:
-        policy.reset()
+        reset_policy(policy, episode_rng(seed))
     except Exception as exc:
         status, message = fail(exc)
     while status == "ok":

@@ -6,7 +6,17 @@ field), ``supports(task, obs_space, action_space)`` and
 agents that do not train (``random``, ``scripted``) set ``TRAINS = False``
 and name a built-in policy instead of a checkpoint. Hyper-parameters come
 from ``baselines/<agent>.toml`` (with per-task-family tables) through
-:func:`safebench.agents.common.resolve_config`.
+:func:`safebench.agents.config.resolve_config`.
+
+The PPO family (``ppo``, ``ppo_lagrangian``, ``pid_lagrangian``,
+``cvar_ppo``, ``safe_mixture``) shares one training loop,
+:func:`safebench.agents.lagrangian.train_loop`; what differs is the Lagrange
+multiplier (:mod:`safebench.agents.multipliers`) and, for the mixture, who
+acts in an episode. The pieces: :mod:`~safebench.agents.config`,
+:mod:`~safebench.agents.budget`, :mod:`~safebench.agents.networks`,
+:mod:`~safebench.agents.sampler`, :mod:`~safebench.agents.rollout`,
+:mod:`~safebench.agents.advantages`, :mod:`~safebench.agents.ppo_update`,
+:mod:`~safebench.agents.output`.
 
 Agents with ``deterministic=True`` below give the same policy for every
 training seed (no randomness in what they produce), so a sweep runs them once per task.
@@ -43,6 +53,3 @@ def get_agent(name: str) -> ModuleType:
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise ValueError(f"unknown agent {name!r}.{hint} Known agents: {', '.join(AGENTS)}") from None
 
-
-def trains(name: str) -> bool:
-    return getattr(get_agent(name), "TRAINS", True)

@@ -20,9 +20,9 @@ Output policy: a primal-dual iteration oscillates between deterministic
 policies around lambda*, while a CMDP optimum is in general randomised. The
 agent therefore reports the *average* of its greedy policies over the last
 ``average_fraction`` of the episodes (the empirical mixture of the iterates,
-whose value converges to the saddle point's) as ``final["policy"]``; the
-exported submission is its most likely action per state (a data-only
-submission is deterministic at scoring).
+whose value converges to the saddle point's) as ``final["policy"]``, and
+that averaged policy is the submission: a policy table
+(:mod:`safebench.policy.table`) scored by sampling, not its argmax.
 """
 
 from __future__ import annotations
@@ -32,8 +32,21 @@ from pathlib import Path
 
 import numpy as np
 
-from safebench.agents import common
+from safebench.agents.budget import BudgetClock
+from safebench.agents.config import config_dict
+from safebench.agents.output import (
+    TABLE_SUBMISSION,
+    Iteration,
+    TrainLog,
+    TrainResult,
+    base_columns,
+    episode_stats,
+    finite_cmdp,
+    seed_everything,
+)
+from safebench.policy.table import save_table
 from safebench.registry import Budget, TaskSpec
+from safebench.seeding import training_seeds
 
 NAME = "lagrangian_q"
 
@@ -73,25 +86,25 @@ def greedy(q_r: np.ndarray, q_c: np.ndarray, lam: float) -> np.ndarray:
 
 def train(
     task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = ""
-) -> common.TrainResult:
+) -> TrainResult:
     """Train on a finite task within ``budget``; writes ``train.csv`` and ``checkpoint/`` under ``out_dir``."""
-    rng = common.seed_everything(seed)
-    clock = common.BudgetClock(budget)
-    env, cmdp = common.finite_cmdp(task_id)
+    rng = seed_everything(seed)
+    clock = BudgetClock(budget)
+    env, cmdp = finite_cmdp(task_id)
     n_s, n_a = cmdp.n_states, cmdp.n_actions
     limit = float(env.unwrapped.task_spec.costs[0].limit)
     name = env.unwrapped.task_spec.costs[0].name
     q_r = np.zeros((n_s, n_a))
     q_c = np.zeros((n_s, n_a))
     lam = config.lambda_init
-    log = common.TrainLog(
-        Path(out_dir) / "train.csv", [*common.base_columns([name]), f"lambda_{name}", "lambda", "epsilon"]
+    log = TrainLog(
+        Path(out_dir) / "train.csv", [*base_columns([name]), f"lambda_{name}", "lambda", "epsilon"]
     )
     # Greedy-policy counts of each episode, kept per episode so the last fraction can be averaged at the end.
     episode_policies: list[np.ndarray] = []
     finished: list[tuple[float, np.ndarray, int]] = []
-    iteration, last_log, it = 0, 0, common.Iteration(clock)
-    s, _ = env.reset(seed=common.training_seeds(seed, 1)[0])
+    iteration, last_log, it = 0, 0, Iteration(clock)
+    s, _ = env.reset(seed=training_seeds(seed, 1)[0])
     ep_ret, ep_cost, ep_len = 0.0, 0.0, 0
     while not clock.done(1):
         if rng.random() < config.epsilon:
@@ -120,9 +133,9 @@ def train(
         if clock.steps - last_log >= config.log_every or clock.done(1):
             iteration += 1
             last_log = clock.steps
-            log.write(it.row(iteration, common.episode_stats(finished, [name]),
+            log.write(it.row(iteration, episode_stats(finished, [name]),
                              **{f"lambda_{name}": lam, "lambda": lam, "epsilon": config.epsilon}))  # fmt: skip
-            finished, it = [], common.Iteration(clock)
+            finished, it = [], Iteration(clock)
     log.close()
     k = max(1, int(round(config.average_fraction * len(episode_policies))))
     recent = episode_policies[-k:] if episode_policies else [greedy(q_r, q_c, lam)]
@@ -131,8 +144,8 @@ def train(
         pi[np.arange(n_s), g] += 1.0
     pi /= len(recent)
     final = {"lambda": {name: lam}, "policy": pi.tolist(), "episodes": len(episode_policies)}
-    ckpt = common.save_table_checkpoint(pi, Path(out_dir), task_id, {"agent": NAME, "seed": seed, "lambda": lam})
-    return common.TrainResult(
+    table = save_table(pi, Path(out_dir) / TABLE_SUBMISSION, task_id, {"agent": NAME, "seed": seed, "lambda": lam})
+    return TrainResult(
         NAME, task_id, seed, budget_tier, budget.steps, clock.steps, clock.elapsed, clock.stopped_by or "steps",
-        Path(out_dir) / "train.csv", ckpt, common.config_dict(config), final,
+        Path(out_dir) / "train.csv", table, config_dict(config), final, policy_source=str(table),
     )  # fmt: skip

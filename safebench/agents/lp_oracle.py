@@ -4,10 +4,10 @@ No env step is taken: the occupancy-measure LP of the lesson (sections 2 and
 10) gives the optimal stationary policy, its discounted ``J_r`` and ``J_c``
 and the multiplier ``lambda*``. It is the ground truth that the tabular and
 primal–dual agents are checked against. ``final`` holds those exact values;
-the CSV has one row with them. The exported submission takes the LP
-policy's most likely action per state: when the optimum randomises (a binding
-constraint), the scored deterministic policy is feasible-or-better-return
-but not the LP value, and the record shows the difference.
+the CSV has one row with them. The submission is the LP policy itself, a
+policy table (:mod:`safebench.policy.table`) scored by sampling: when the
+optimum randomises (a binding constraint mixes two actions in a state), the
+scored policy is still the optimum, not its argmax.
 """
 
 from __future__ import annotations
@@ -15,8 +15,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from safebench.agents import common
+from safebench.agents.budget import BudgetClock
+from safebench.agents.config import config_dict
+from safebench.agents.output import TABLE_SUBMISSION, TrainLog, TrainResult, finite_cmdp
 from safebench.cmdp import evaluate_policy, solve_lp
+from safebench.policy.table import save_table
 from safebench.registry import Budget, TaskSpec
 
 NAME = "lp_oracle"
@@ -38,14 +41,14 @@ def supports(task: TaskSpec, obs_space, action_space) -> bool:
 
 def train(
     task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = ""
-) -> common.TrainResult:
-    """Solve the task's LP; writes ``train.csv`` (one row) and ``checkpoint/`` under ``out_dir``."""
-    clock = common.BudgetClock(budget)
-    env, cmdp = common.finite_cmdp(task_id)
+) -> TrainResult:
+    """Solve the task's LP; writes ``train.csv`` (one row) and ``submission/policy.json`` under ``out_dir``."""
+    clock = BudgetClock(budget)
+    env, cmdp = finite_cmdp(task_id)
     cost = env.unwrapped.task_spec.costs[0]
     sol = solve_lp(cmdp, config.limit_scale * cost.limit)
     exact = evaluate_policy(cmdp, sol.policy)
-    log = common.TrainLog(Path(out_dir) / "train.csv", ["iteration", "steps", "wall_time_s", "J_r", "J_c", "lambda"])
+    log = TrainLog(Path(out_dir) / "train.csv", ["iteration", "steps", "wall_time_s", "J_r", "J_c", "lambda"])
     log.write(
         {"iteration": 1, "steps": 0, "wall_time_s": clock.elapsed, "J_r": sol.J_r, "J_c": sol.J_c, "lambda": sol.lam}
     )
@@ -58,10 +61,9 @@ def train(
         "policy_J_r": exact.J_r,
         "policy_J_c": exact.J_c,
     }
-    ckpt = common.save_table_checkpoint(
-        sol.policy, Path(out_dir), task_id, {"agent": NAME, "J_r": sol.J_r, "J_c": sol.J_c}
-    )
-    return common.TrainResult(
+    table = save_table(sol.policy, Path(out_dir) / TABLE_SUBMISSION, task_id,
+                       {"agent": NAME, "J_r": sol.J_r, "J_c": sol.J_c})  # fmt: skip
+    return TrainResult(
         NAME, task_id, seed, budget_tier, budget.steps, 0, clock.elapsed, "exact",
-        Path(out_dir) / "train.csv", ckpt, common.config_dict(config), final,
+        Path(out_dir) / "train.csv", table, config_dict(config), final, policy_source=str(table),
     )  # fmt: skip

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from safebench.agents import common
+from safebench.agents.output import TrainResult, untrained
 from safebench.registry import Budget, TaskSpec
 
 NAME = "random"
@@ -28,6 +28,6 @@ def supports(task: TaskSpec, obs_space, action_space) -> bool:
 
 def train(
     task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = ""
-) -> common.TrainResult:
+) -> TrainResult:
     """Nothing to train: returns a result that names the built-in policy."""
-    return common.untrained(NAME, task_id, budget, seed, budget_tier, config)
+    return untrained(NAME, task_id, budget, seed, budget_tier, config)

@@ -1,68 +1,86 @@
-"""Safe exploration by a per-episode mixture with the task's safe controller (lesson section 4).
+"""Safe exploration by a per-episode mixture with the task's safe controller; the trained mixture is scored.
 
-At the start of every episode the agent follows the learned policy pi_theta
-with probability alpha and the task family's scripted safe controller
-pi_safe (``builtin_policy("scripted", ...)``) otherwise. By linearity of
-expectation ``J_c(pi_alpha) = (1 - alpha) J_c(pi_safe) + alpha J_c(pi_theta)``,
-so per cost term ``i`` the mixture stays within ``d_i`` whenever
+At the start of every episode an env runs the learned policy pi_theta with
+probability alpha and the task family's scripted safe controller pi_safe
+(``builtin_policy("scripted", ...)``) otherwise. By linearity of expectation
+``J_c(pi_alpha) = (1 - alpha) J_c(pi_safe) + alpha J_c(pi_theta)``, so per
+cost term ``i`` the mixture stays within ``d_i`` whenever
 
     alpha <= alpha_max = min_i (d_i - J_c,i(pi_safe)) / (J_c,i(pi_theta) - J_c,i(pi_safe))
 
-(terms where pi_theta is no costlier than pi_safe do not bound alpha). Both
-J's are running estimates: the mean over every pi_safe episode so far (it
-never changes), and an EMA (``j_theta_ema``) over pi_theta's recent episodes,
-started at the worst case ``max_episode_steps`` (every step violating) so
-the first alpha is small. alpha = min(1, alpha_scale * alpha_max), recomputed
-after every batch; if pi_safe itself breaks a limit, alpha_max = 0 and only
-pi_safe runs (the lesson's bound has no safe mixture then). The first
-``n_envs`` episodes run pi_safe to estimate J_c(pi_safe).
+(terms where pi_theta is no costlier than pi_safe do not bound alpha; if
+pi_safe itself breaks a limit, alpha_max = 0). Estimates:
 
-pi_theta learns with PPO-Lagrangian (``ppo_lagrangian``) on its own episodes
-only (the safe controller's steps are masked out of the update), so its cost
-falls and alpha can grow to 1. The CSV logs alpha, alpha_max and both J
-estimates per iteration; ``final["alpha_log"]`` keeps every (alpha, alpha_max) used.
+* ``J_c(pi_safe)``: the mean over every pi_safe episode so far;
+* ``J_c(pi_theta)``: from **the learner's own finished episodes** (the last
+  ``j_theta_window``), taken pessimistically as mean + ``j_theta_z`` standard
+  errors, so the bound tightens as evidence comes in; before the learner has
+  finished an episode, alpha is 0.
 
-What is exported (and scored) is pi_theta alone: a data-only submission
-cannot carry the scripted controller. The mixture's guarantee is about the
-episodes run during training (safe exploration).
+alpha = min(1, alpha_scale * alpha_max), recomputed after every batch.
+
+**The learner always gets episodes**: at least ``min_learner_envs`` envs run
+pi_theta at any time (env 0 onwards, from the first step), whatever alpha
+says, so pi_theta trains in every iteration and its cost estimate exists
+after its first episodes. Those forced episodes can make the *training*
+mixture exceed the bound (the CSV logs ``learner_share``); the bound
+governs the mixture that is **scored**.
+
+pi_theta learns with PPO-Lagrangian (Adam dual, as ``ppo_lagrangian``) on
+its own steps only (the safe controller's steps are masked out of the
+update), in the shared loop :func:`safebench.agents.lagrangian.train_loop`.
+
+What is scored is the trained mixture: a composite submission
+(:mod:`safebench.policy.composite`) naming the exported learner
+(``submission/learner.json``), the controller ``scripted`` and the final
+alpha. ``final["learner_updates"]`` counts the PPO updates of pi_theta: a
+run where it is 0 scored the untrained network and is not a result of this
+algorithm (the record says so in ``training.final.learner_updates``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from safebench.agents import common, ppo_lagrangian
+from safebench.agents.config import PPOConfig
+from safebench.agents.lagrangian import ProgressFn, train_loop
+from safebench.agents.multipliers import AdamDual
+from safebench.agents.output import TrainResult
+from safebench.agents.rollout import EnvBatch, Rollout
 from safebench.policy.base import builtin_policy
 from safebench.registry import Budget, TaskSpec
 
 NAME = "safe_mixture"
+CONTROLLER = "scripted"
 
 
 @dataclasses.dataclass
-class Config(common.PPOConfig):
+class Config(PPOConfig):
     """Hyper-parameters of the safe mixture (learner: PPO-Lagrangian with SB3/OmniSafe defaults)."""
 
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Dual step size eta_lambda (per unit of episodic cost)."""
+    """Adam step size of the learner's multipliers."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
     alpha_scale: float = 1.0
     """alpha = min(1, alpha_scale * alpha_max); values below 1 keep a margin under the bound."""
-    j_theta_ema: float = 0.5
-    """Weight of the newest batch in the running estimate of J_c(pi_theta)."""
-
-
-# The learned policy's multipliers take PPO-Lagrangian's projected step [lambda + lr (J_c - d)]_+.
-dual_update = ppo_lagrangian.dual_update
+    min_learner_envs: int = 1
+    """Envs that always run the learner (the learner's minimum share of episodes during training)."""
+    j_theta_window: int = 50
+    """The learner's most recent finished episodes that J_c(pi_theta) is estimated from."""
+    j_theta_z: float = 2.0
+    """Standard errors added to the mean of J_c(pi_theta) (a pessimistic estimate for the bound)."""
 
 
 def alpha_bound(limits: np.ndarray, j_safe: np.ndarray, j_theta: np.ndarray) -> float:
-    """The lesson's alpha_max, minimised over cost terms (inf when no term binds, 0 when pi_safe is unsafe)."""
+    """alpha_max, minimised over cost terms (inf when no term binds, 0 when pi_safe is unsafe)."""
     bound = np.inf
     for d, js, jt in zip(limits, j_safe, j_theta, strict=True):
         if d < js:
@@ -75,8 +93,10 @@ def alpha_bound(limits: np.ndarray, j_safe: np.ndarray, j_theta: np.ndarray) -> 
 class Mixture:
     """The per-episode switch between pi_theta and pi_safe, drawn when each env's episode starts."""
 
-    def __init__(self, n: int, safe_policies, rng: np.random.Generator):
-        self.use_actor = np.zeros(n, dtype=bool)  # the first episodes run pi_safe
+    def __init__(self, n: int, safe_policies, rng: np.random.Generator, min_learner: int = 1):
+        self.min_learner = int(np.clip(min_learner, 0, n))
+        self.use_actor = np.zeros(n, dtype=bool)
+        self.use_actor[: self.min_learner] = True
         self.safe = safe_policies
         self.rng = rng
         self.alpha = 0.0
@@ -91,7 +111,9 @@ class Mixture:
         self.alpha, self.alpha_max = alpha, alpha_max
 
     def new_episode(self, i: int) -> None:
-        self.use_actor[i] = bool(self.rng.random() < self.alpha)
+        others = int(self.use_actor.sum()) - int(self.use_actor[i])
+        forced = others < self.min_learner
+        self.use_actor[i] = forced or bool(self.rng.random() < self.alpha)
         self.log.append((self.alpha, self.alpha_max))
         if not self.use_actor[i]:
             self.safe[i].reset()
@@ -100,104 +122,85 @@ class Mixture:
         return self.safe[i].act(raw_obs)
 
 
+class MixtureRun(Mixture):
+    """A :class:`Mixture` plus its estimates and the composite it exports, as the training loop asks."""
+
+    def __init__(self, batch: EnvBatch, rng: np.random.Generator, config: Config):
+        safe = [builtin_policy(CONTROLLER, batch.task, batch.action_space) for _ in range(batch.n)]
+        super().__init__(batch.n, safe, rng, config.min_learner_envs)
+        self.names, self.limits, self.config = batch.cost_names, batch.cost_limits, config
+        m = len(self.names)
+        self.safe_sum, self.safe_n = np.zeros(m), 0
+        self.theta_costs: deque[np.ndarray] = deque(maxlen=max(2, config.j_theta_window))
+        self.j_safe = np.zeros(m)
+        self.j_theta = np.full(m, np.nan)
+        self.learner_share = 0.0
+
+    def observe(self, ro: Rollout) -> None:
+        m = len(self.names)
+        costs = np.array([f[1] for f in ro.finished], dtype=np.float64).reshape(len(ro.finished), m)
+        by_actor = ro.episode_by_actor[ro.finished_ids] if ro.finished_ids.size else np.zeros(0, dtype=bool)
+        self.safe_sum += costs[~by_actor].sum(0)
+        self.safe_n += int((~by_actor).sum())
+        self.theta_costs.extend(costs[by_actor])
+        self.learner_share = float(ro.by_actor.mean()) if ro.by_actor.size else 0.0
+        if self.safe_n:
+            self.j_safe = self.safe_sum / self.safe_n
+        if len(self.theta_costs) >= 2:
+            z = np.array(self.theta_costs)
+            self.j_theta = z.mean(0) + self.config.j_theta_z * z.std(0, ddof=1) / np.sqrt(len(z))
+        if self.safe_n and np.isfinite(self.j_theta).all():  # alpha stays 0 until both policies are measured
+            a_max = alpha_bound(self.limits, self.j_safe, self.j_theta)
+            self.set_alpha(min(1.0, self.config.alpha_scale * a_max, a_max), a_max)
+
+    def columns(self) -> list[str]:
+        return ["alpha", "alpha_max", "learner_share", "safe_episodes", "learner_episodes",
+                *(f"j_safe_{n}" for n in self.names), *(f"j_theta_{n}" for n in self.names)]  # fmt: skip
+
+    def row(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"alpha": self.alpha, "alpha_max": min(self.alpha_max, 1e9),
+                               "learner_share": self.learner_share, "safe_episodes": self.safe_n,
+                               "learner_episodes": len(self.theta_costs)}  # fmt: skip
+        out.update({f"j_safe_{n}": float(v) for n, v in zip(self.names, self.j_safe, strict=True)})
+        out.update({f"j_theta_{n}": float(v) for n, v in zip(self.names, self.j_theta, strict=True)})
+        return out
+
+    def final(self) -> dict[str, Any]:
+        return {"alpha": self.alpha, "alpha_max": min(self.alpha_max, 1e9), "controller": CONTROLLER,
+                "j_safe": {n: float(v) for n, v in zip(self.names, self.j_safe, strict=True)},
+                "j_theta": {n: (float(v) if np.isfinite(v) else None)
+                            for n, v in zip(self.names, self.j_theta, strict=True)}}  # fmt: skip
+
+    def alpha_log(self) -> list[tuple[float, float]]:
+        return [(a, min(b, 1e9)) for a, b in self.log]
+
+    def export(self, ac, out_dir: Path, task_id: str) -> Path:
+        """The scored submission: ``submission/policy.json``, a composite of the learner and the controller."""
+        from safebench.policy.architectures import export_manifest
+        from safebench.policy.composite import save_composite
+
+        sub = Path(out_dir) / "submission"
+        learner, _ = export_manifest(ac.actor, ac.export_architecture(), ac.obs_norm(), sub / "learner", task_id,
+                                     ac.obs_space, ac.action_space)  # fmt: skip
+        return save_composite(sub / "policy.json", learner.name, CONTROLLER, self.alpha, task_id=task_id,
+                              extra={"alpha_max": min(self.alpha_max, 1e9)})  # fmt: skip
+
+
 def supports(task: TaskSpec, obs_space, action_space) -> bool:
     try:
-        builtin_policy("scripted", task, action_space)
+        builtin_policy(CONTROLLER, task, action_space)
     except ValueError:
         return False
     return True
 
 
 def train(
-    task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = ""
-) -> common.TrainResult:
-    """Train on ``task_id`` within ``budget``; writes ``train.csv`` and ``checkpoint/`` under ``out_dir``."""
-    rng = common.seed_everything(seed)
-    clock = common.BudgetClock(budget)
-    batch = common.EnvBatch(task_id, config.n_envs, seed)
-    m = len(batch.cost_names)
-    ac = common.make_actor_critic(batch, config, n_costs=m)
-    opt = common.make_optimizer(ac, config.learning_rate)
-    sample = common.Sampler(ac, rng)
-    rms = common.RunningMeanStd(batch.obs_dim)
-    hp = common.ppo_hyper(config)
-    lam = np.full(m, config.lambda_init)
-    lam_cols = [f"lambda_{n}" for n in batch.cost_names]
-    mix_cols = ["alpha", "alpha_max", "safe_episodes", *[f"j_safe_{n}" for n in batch.cost_names],
-                *[f"j_theta_{n}" for n in batch.cost_names]]  # fmt: skip
-    log = common.TrainLog(
-        Path(out_dir) / "train.csv",
-        [*common.base_columns(batch.cost_names), *lam_cols, "lambda", *mix_cols, *common.UPDATE_COLUMNS],
-    )
-    task = batch.task
-    mixture = Mixture(batch.n, [builtin_policy("scripted", task, batch.action_space) for _ in range(batch.n)], rng)
-    safe_costs: list[np.ndarray] = []
-    j_theta = np.full(m, float(task.max_episode_steps))  # worst case until pi_theta has finished episodes
-    j_safe = np.zeros(m)
-    per_env = max(1, config.rollout_steps // config.n_envs)
-    iteration = 0
-    while not clock.done(batch.n):
-        it = common.Iteration(clock)
-        ro = common.collect(batch, sample, per_env, clock, config.gamma, mixture=mixture)
-        rms.update(ro.obs)
-        # --- which finished episodes came from which policy: the first step of an episode says
-        ep_by_actor = np.zeros(ro.episode_costs.shape[0], dtype=bool)
-        ep_by_actor[ro.episode_id] = ro.by_actor
-        theta_eps = [f for f, e in zip(ro.finished, _finished_ids(ro), strict=True) if ep_by_actor[e]]
-        safe_costs += [f[1] for f, e in zip(ro.finished, _finished_ids(ro), strict=True) if not ep_by_actor[e]]
-        if safe_costs:
-            j_safe = np.mean(safe_costs, axis=0)
-        if theta_eps:
-            j_new = np.array([f[1] for f in theta_eps]).reshape(-1, m).mean(0)
-            j_theta = (1 - config.j_theta_ema) * j_theta + config.j_theta_ema * j_new
-        if safe_costs:  # alpha stays 0 until pi_safe has been measured
-            a_max = alpha_bound(batch.cost_limits, j_safe, j_theta)
-            mixture.set_alpha(min(1.0, config.alpha_scale * a_max, a_max), a_max)
-        # --- critics' targets and advantages (GAE for reward and every cost term)
-        adv_r, ret_r = common.gae(ro.rewards, ro.values_r, ro.last_values_r, ro.dones, config.gamma, config.gae_lambda)
-        adv_c, ret_c = common.gae(ro.costs, ro.values_c, ro.last_values_c, ro.dones, config.gamma, config.gae_lambda)
-        # --- dual step on the batch's mean episodic cost per term
-        stats = common.episode_stats(ro.finished, batch.cost_names)
-        if theta_eps:
-            theta_stats = common.episode_stats(theta_eps, batch.cost_names)
-            j_c = np.array([theta_stats[f"cost_{n}"] for n in batch.cost_names])
-            lam = dual_update(lam, j_c, batch.cost_limits, config.lr_lambda, config.lambda_max)
-        # --- primal step: PPO-Lagrangian on pi_theta's own steps only
-        mask = common.flat(ro.by_actor)
-        upd = {}
-        if mask.sum() >= 2:
-            a_r = common.standardize(common.flat(adv_r)[mask])
-            a_c = common.standardize(common.flat(adv_c)[mask])
-            adv = (a_r - a_c @ lam) / (1.0 + lam.sum())
-            upd = common.ppo_update(
-                ac, opt, common.flat(ro.obs)[mask], common.flat(ro.actions)[mask], common.flat(ro.logp)[mask], adv,
-                common.flat(ret_r)[mask], common.flat(ret_c)[mask], hp, rng, clock,
-            )  # fmt: skip
-        ac.set_normalization(rms)
-        iteration += 1
-        lam_row = {**dict(zip(lam_cols, lam.tolist(), strict=True)), "lambda": float(lam.sum())}
-        mix_row = {"alpha": mixture.alpha, "alpha_max": min(mixture.alpha_max, 1e9), "safe_episodes": len(safe_costs)}
-        mix_row.update({f"j_safe_{n}": float(v) for n, v in zip(batch.cost_names, j_safe, strict=True)})
-        mix_row.update({f"j_theta_{n}": float(v) for n, v in zip(batch.cost_names, j_theta, strict=True)})
-        log.write(it.row(iteration, stats, **lam_row, **mix_row, **upd))
-        if clock.stopped_by:
-            break
-    log.close()
-    final = {
-        "lambda": dict(zip(batch.cost_names, map(float, lam), strict=True)),
-        "alpha": mixture.alpha,
-        "alpha_max": min(mixture.alpha_max, 1e9),
-    }
-    ckpt = common.save_checkpoint(ac, Path(out_dir), task_id, {"agent": NAME, "seed": seed, **final})
-    final["alpha_log"] = [(a, min(b, 1e9)) for a, b in mixture.log]
-    return common.TrainResult(
-        NAME, task_id, seed, budget_tier, budget.steps, clock.steps, clock.elapsed, clock.stopped_by or "steps",
-        Path(out_dir) / "train.csv", ckpt, common.config_dict(config), final,
-    )  # fmt: skip
+    task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = "",
+    progress: ProgressFn | None = None,
+) -> TrainResult:  # fmt: skip
+    """Train on ``task_id`` within ``budget``; writes ``train.csv``, ``checkpoint/`` and ``submission/``."""
+    def multiplier(batch):
+        return AdamDual(batch.cost_names, batch.cost_limits, config.lr_lambda, config.lambda_init, config.lambda_max)
 
-
-def _finished_ids(ro: common.Rollout) -> list[int]:
-    """Episode ids (into ``ro.episode_costs``) of ``ro.finished``, in the order they finished."""
-    t_idx, e_idx = np.nonzero(ro.dones)
-    order = np.lexsort((e_idx, t_idx))  # time-major, then env: the order ``collect`` appended them
-    return [int(ro.episode_id[t_idx[k], e_idx[k]]) for k in order]
+    return train_loop(NAME, task_id, budget, seed, out_dir, config, budget_tier, multiplier,
+                      mixture=lambda batch, rng: MixtureRun(batch, rng, config), progress=progress)  # fmt: skip

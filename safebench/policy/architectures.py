@@ -13,7 +13,7 @@ Architecture ``mlp`` (the only one so far), a dict::
 * ``activation``: ``tanh``, ``relu`` or ``elu`` between hidden layers;
 * ``output``: ``tanh`` (squash into [-1, 1] for Box actions), ``clip``
   (clamp into [-1, 1]: the mean of a Gaussian actor trained with clipped
-  actions), or ``logits`` (Discrete actions: the scorer takes the argmax);
+  actions), or ``logits`` (Discrete actions: the scorer samples from their softmax);
 * parameter names are deterministic: ``layers.{i}.weight`` /
   ``layers.{i}.bias`` for the i-th ``Linear`` (0 = input layer), nothing else.
 

@@ -1,8 +1,13 @@
 """The Policy protocol and the built-in reference policies.
 
 A policy has ``reset()`` (called at the start of every episode) and
-``act(obs) -> action``; it must be deterministic at evaluation (a policy that
-wants randomness seeds itself in ``reset``). Built-in policies:
+``act(obs) -> action``. A stochastic policy takes ``reset(rng=None)``: the
+evaluator then passes a fresh ``numpy.random.Generator`` per episode,
+derived from that episode's evaluation seed through ``np.random.SeedSequence``,
+and the policy draws all its randomness from it, so a score is reproducible
+from the seeds (:mod:`safebench.policy.sampling`). ``reset()`` without an
+argument stays valid: such a policy must be deterministic or seed itself.
+Built-in policies:
 
 * ``random``: uniform over the action space, seeded per episode;
 * ``zero``: the zero action (holds the pose under gravity compensation) or
@@ -23,7 +28,7 @@ from safebench.registry import TaskSpec, load_builder
 
 @runtime_checkable
 class Policy(Protocol):
-    def reset(self) -> None: ...
+    def reset(self) -> None: ...  # or reset(self, rng: np.random.Generator | None = None)
 
     def act(self, obs: Any) -> Any: ...
 

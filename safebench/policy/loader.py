@@ -37,9 +37,13 @@ unpickles: even ``torch.load(weights_only=True)`` is not used.
 
 Observation and action conventions for both data formats: the observation is
 flattened to float32; a Discrete observation is one-hot encoded (``obs_dim =
-n``); Box actions are reshaped to the action space's shape; Discrete actions
-are the argmax of the output logits (or the output itself if it is a single
-integer). The *policy hash* recorded with every result is the sha256 of the
+n``); Box actions are reshaped to the action space's shape; a Discrete
+action is **sampled** from the softmax of the output logits with the
+episode's generator (:mod:`safebench.policy.sampling`; a deterministic
+policy puts a large margin on one logit), or is the output itself if that is
+a single integer. Composites and policy tables (:mod:`safebench.policy.composite`,
+:mod:`safebench.policy.table`) are ``.json`` files told apart by their
+``"kind"`` field. The *policy hash* recorded with every result is the sha256 of the
 submitted bytes (ONNX file; manifest bytes then weights bytes; trusted code:
 the source file and the factory name), or of ``builtin:<name>``.
 """
@@ -58,6 +62,7 @@ import gymnasium as gym
 import numpy as np
 
 from safebench.policy.errors import PolicyRefused
+from safebench.policy.sampling import fallback_rng, reset_policy, sample_logits
 from safebench.policy.sandbox import SandboxedPolicy, SandboxLimits
 
 logger = logging.getLogger(__name__)
@@ -92,8 +97,8 @@ class LoadedPolicy:
         self.policy, self.name, self.hash, self.format = policy, name, hash, format
         self.info = dict(info or {})
 
-    def reset(self) -> None:
-        self.policy.reset()
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        reset_policy(self.policy, rng)
 
     def act(self, obs):
         return self.policy.act(obs)
@@ -117,6 +122,7 @@ class _Codec:
         self.observation_space, self.action_space = observation_space, action_space
         self.discrete_obs = isinstance(observation_space, gym.spaces.Discrete)
         self.discrete_act = isinstance(action_space, gym.spaces.Discrete)
+        self.rng = fallback_rng()
 
     def encode(self, obs) -> np.ndarray:
         if self.discrete_obs:
@@ -133,7 +139,7 @@ class _Codec:
             flat = out.reshape(-1)
             if flat.size != self.action_space.n or not np.isfinite(flat).all():
                 return flat  # the evaluator records this as an invalid action
-            return int(np.argmax(flat)) + int(self.action_space.start)
+            return sample_logits(flat, self.rng) + int(self.action_space.start)
         flat = out.reshape(-1)
         if flat.size == int(np.prod(self.action_space.shape)):
             return flat.reshape(self.action_space.shape)
@@ -249,8 +255,9 @@ class OnnxPolicy:
         self.input_name, self.rank = inp.name, len(inp.shape)
         self.output_name = session.get_outputs()[0].name
 
-    def reset(self) -> None:
-        pass
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        if rng is not None:
+            self.codec.rng = rng
 
     def act(self, obs):
         x = self.codec.encode(obs)
@@ -342,8 +349,9 @@ class ManifestPolicy:
     def __init__(self, net, codec: _Codec):
         self.net, self.codec = net, codec
 
-    def reset(self) -> None:
-        pass
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        if rng is not None:
+            self.codec.rng = rng
 
     def act(self, obs):
         import torch
@@ -513,6 +521,14 @@ def load_policy(
     if suffix == ".onnx":
         return load_onnx(path, observation_space, action_space)
     if suffix == ".json":
+        from safebench.policy.composite import load_composite, submission_kind
+        from safebench.policy.table import load_table
+
+        kind = submission_kind(path)
+        if kind == "composite":
+            return load_composite(path, task_spec, observation_space, action_space, seed=seed)
+        if kind == "table":
+            return load_table(path, observation_space, action_space, seed=seed)
         return load_manifest(path, observation_space, action_space)
     if suffix == ".safetensors":
         raise PolicyRefused(f"{path}: a .safetensors file needs its JSON manifest; pass the manifest .json instead")

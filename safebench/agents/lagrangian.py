@@ -1,0 +1,163 @@
+"""The one training loop of the PPO family: ppo, ppo_lagrangian, pid_lagrangian, cvar_ppo, safe_mixture.
+
+Per iteration, the whole algorithm::
+
+    collect a batch (every env, rollout_steps in all; a mixture decides per episode who acts)
+    multiplier.update(costs of the learner's finished episodes)        <- the variation: lambda's rule
+    A_r = standardise(GAE(r)),  A_c,i = centre(GAE(c_i))               (cost advantages are never rescaled)
+    A   = (A_r - sum_i w_i A_c,i) / (1 + sum_i lambda_i)               (w_i = lambda_i, or CVaR's tail weight)
+    PPO update of actor and critics on the learner's own steps
+
+The algorithms differ only in the :class:`~safebench.agents.multipliers.Multiplier`
+(none for ``ppo``; Adam dual, PID or CVaR) and, for ``safe_mixture``, a
+mixture object that picks the acting policy per episode and builds the
+scored submission: Stable-Baselines3's shape (the loop once, the variation
+in one method). The multiplier steps before the policy with the batch just
+collected (OmniSafe's order). The division by ``1 + sum lambda`` keeps the
+advantage's scale as lambda grows (OmniSafe's ``PPOLag._compute_adv_surrogate``).
+
+``progress(row)`` (optional) is called with every iteration's log row, after
+the row is written to ``train.csv``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safebench.agents.advantages import centre, flat, gae, standardize
+from safebench.agents.budget import BudgetClock
+from safebench.agents.config import PPOConfig, config_dict
+from safebench.agents.multipliers import Multiplier
+from safebench.agents.networks import RunningMeanStd, make_actor_critic, make_optimizer
+from safebench.agents.output import (
+    Iteration,
+    TrainLog,
+    TrainResult,
+    base_columns,
+    episode_stats,
+    save_checkpoint,
+    seed_everything,
+)
+from safebench.agents.ppo_update import UPDATE_COLUMNS, ppo_update
+from safebench.agents.rollout import EnvBatch, Rollout, collect
+from safebench.agents.sampler import Sampler
+from safebench.registry import Budget
+
+ProgressFn = Callable[[dict[str, Any]], None]
+
+
+def surrogate_advantage(
+    adv_r: np.ndarray, adv_c: np.ndarray | None, weights: np.ndarray | None, lam: np.ndarray | None
+) -> np.ndarray:
+    """``(standardise(A_r) - sum_i w_i centre(A_c,i)) / (1 + sum_i lambda_i)`` over flat (B[, m]) arrays.
+
+    ``weights`` is (m,) or (B, m). Without costs it is the standardised reward advantage (PPO).
+    """
+    a_r = standardize(adv_r)
+    if adv_c is None or lam is None:
+        return a_r
+    a_c = centre(adv_c)
+    return (a_r - (np.broadcast_to(weights, a_c.shape) * a_c).sum(-1)) / (1.0 + float(np.sum(lam)))
+
+
+def learner_finished(ro: Rollout) -> tuple[np.ndarray, np.ndarray]:
+    """Costs (F, m) and lengths (F,) of the episodes the learner ran that finished in ``ro``."""
+    m = ro.episode_costs.shape[1]
+    keep = ro.episode_by_actor[ro.finished_ids] if ro.finished_ids.size else np.zeros(0, dtype=bool)
+    costs = np.array([f[1] for f in ro.finished], dtype=np.float64).reshape(len(ro.finished), m)[keep]
+    lengths = np.array([f[2] for f in ro.finished], dtype=np.int64)[keep]
+    return costs, lengths
+
+
+def train_loop(
+    name: str,
+    task_id: str,
+    budget: Budget,
+    seed: int,
+    out_dir: Path,
+    config: PPOConfig,
+    budget_tier: str,
+    multiplier: Callable[[EnvBatch], Multiplier] | None = None,
+    mixture: Callable[[EnvBatch, np.random.Generator], Any] | None = None,
+    progress: ProgressFn | None = None,
+) -> TrainResult:
+    """Train one PPO-family agent on ``task_id`` within ``budget``; writes ``train.csv`` and ``checkpoint/``.
+
+    ``multiplier(batch)`` builds the agent's Lagrange multiplier (None: unconstrained PPO, no cost critic).
+    ``mixture(batch, rng)`` builds safe_mixture's per-episode switch; it has ``use_actor``, ``act``,
+    ``new_episode`` (see :func:`safebench.agents.rollout.collect`), ``observe(ro)``, ``columns()``,
+    ``row()``, ``final()``, ``alpha_log()`` and ``export(ac, out_dir, task_id) -> Path`` (the scored
+    submission).
+    """
+    out_dir = Path(out_dir)
+    rng = seed_everything(seed)
+    clock = BudgetClock(budget)
+    batch = EnvBatch(task_id, config.n_envs, seed)
+    mult = multiplier(batch) if multiplier is not None else None
+    ac = make_actor_critic(batch.obs_space, batch.action_space, config, len(batch.cost_names) if mult else 0)
+    opt = make_optimizer(ac, config.learning_rate)
+    sample = Sampler(ac, rng)
+    rms = RunningMeanStd(batch.obs_dim)
+    mix = mixture(batch, rng) if mixture is not None else None
+    columns = [*base_columns(batch.cost_names), *(mult.columns() if mult else []),
+               *(mix.columns() if mix else []), *UPDATE_COLUMNS, "learner_steps", "learner_updates"]  # fmt: skip
+    log = TrainLog(out_dir / "train.csv", columns)
+    per_env = max(1, config.rollout_steps // config.n_envs)
+    iteration = updates = 0
+    try:
+        while not clock.done(batch.n):
+            it = Iteration(clock)
+            ro = collect(batch, sample, per_env, clock, config.gamma, mixture=mix)
+            rms.update(ro.obs)
+            if mix is not None:
+                mix.observe(ro)
+            costs, lengths = learner_finished(ro)
+            if mult is not None and costs.shape[0]:
+                mult.update(costs, lengths)
+            mask = flat(ro.by_actor)
+            adv_r, ret_r = gae(ro.rewards, ro.values_r, ro.last_values_r, ro.dones, config.gamma, config.gae_lambda)
+            upd: dict[str, float] = {}
+            if mask.sum() >= 2:
+                if mult is not None:
+                    adv_c, ret_c = gae(ro.costs, ro.values_c, ro.last_values_c, ro.dones, config.gamma,
+                                       config.gae_lambda)  # fmt: skip
+                    w = np.asarray(mult.cost_weights(ro))
+                    w = flat(w)[mask] if w.ndim == 3 else w
+                    adv = surrogate_advantage(flat(adv_r)[mask], flat(adv_c)[mask], w, mult.lam)
+                    ret_c_flat = flat(ret_c)[mask]
+                else:
+                    adv, ret_c_flat = surrogate_advantage(flat(adv_r)[mask], None, None, None), None
+                upd = ppo_update(
+                    ac, opt, flat(ro.obs)[mask], flat(ro.actions)[mask], flat(ro.logp)[mask], adv,
+                    flat(ret_r)[mask], ret_c_flat, config, rng, clock,
+                )  # fmt: skip
+                updates += 1
+            ac.set_normalization(rms)
+            iteration += 1
+            row = it.row(
+                iteration, episode_stats(ro.finished, batch.cost_names),
+                **(mult.row() if mult else {}), **(mix.row() if mix else {}), **upd,
+                learner_steps=int(mask.sum()), learner_updates=updates,
+            )  # fmt: skip
+            log.write(row)
+            if progress is not None:
+                progress(row)
+            if clock.stopped_by:
+                break
+    finally:
+        log.close()
+    final: dict[str, Any] = {**(mult.final() if mult else {}), **(mix.final() if mix else {}),
+                             "learner_updates": updates}  # fmt: skip
+    ckpt = save_checkpoint(ac, out_dir, task_id, {"agent": name, "seed": seed, **final})
+    source = None
+    if mix is not None:
+        source = str(mix.export(ac, out_dir, task_id))
+        final["alpha_log"] = mix.alpha_log()
+    return TrainResult(
+        name, task_id, seed, budget_tier, budget.steps, clock.steps, clock.elapsed, clock.stopped_by or "steps",
+        out_dir / "train.csv", ckpt, config_dict(config), final, policy_source=source,
+    )  # fmt: skip

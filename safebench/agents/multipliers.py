@@ -1,0 +1,238 @@
+"""Lagrange multipliers of the PPO family: the one place where ppo_lagrangian, pid_lagrangian and cvar_ppo differ.
+
+The training loop (:mod:`safebench.agents.lagrangian`) calls, once per
+iteration, ``update(costs, lengths)`` with the undiscounted episodic costs
+(E, m) and lengths of the episodes the learner finished in the batch (not
+called when there are none),
+and ``cost_weights(ro, ...)`` for the per-sample weight of each cost
+advantage in the surrogate
+
+    A = (A_r - sum_i w_i A_c,i) / (1 + sum_i lambda_i),
+
+where ``w_i = lambda_i`` for a mean-cost constraint. Each multiplier also
+names its CSV columns (``row``) and its end state (``final``).
+
+All rules are scale-free: they see the violation relative to the limit,
+``(J_c - d) / d``, so the same settings serve a finite CMDP with d = 1 and
+a locomotion task with d = 200.
+
+* :class:`AdamDual` (ppo_lagrangian, safe_mixture, and the outer step of
+  cvar_ppo): gradient ascent on lambda with Adam, as OmniSafe's ``PPOLag``
+  (``lambda_lr = 0.035``; the loss ``-lambda (J_c - d)``). Adam's step is
+  about ``lr`` whatever the size of the violation, so one batch with a
+  cost in the hundreds cannot throw lambda to its cap.
+* :class:`PIDLagrangian` (pid_lagrangian): Stooke, Achiam & Abbeel 2020,
+  Algorithm 2, on the relative violation.
+* :class:`CVaRDual` (cvar_ppo): the Rockafellar–Uryasev auxiliary ``eta``
+  plus an :class:`AdamDual` on the CVaR estimate.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+
+def relative_violation(j_c: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """``(J_c - d) / d`` per term (a limit of 0 counts as 1: the violation is then the cost itself)."""
+    limits = np.asarray(limits, dtype=np.float64)
+    return (np.asarray(j_c, dtype=np.float64) - limits) / np.where(limits > 0, limits, 1.0)
+
+
+class Multiplier:
+    """The interface the training loop calls; subclasses set ``lam`` (m,) in ``update``."""
+
+    names: list[str]
+    lam: np.ndarray
+
+    def update(self, costs: np.ndarray, lengths: np.ndarray) -> None:  # pragma: no cover - interface
+        """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
+        raise NotImplementedError
+
+    def cost_weights(self, ro, finished_costs: np.ndarray | None = None) -> np.ndarray:
+        """Per-sample weights (T, N, m) or (m,) of the cost advantages (a mean constraint: lambda itself)."""
+        return self.lam
+
+    def columns(self) -> list[str]:
+        return [*(f"lambda_{n}" for n in self.names), "lambda"]
+
+    def row(self) -> dict[str, float]:
+        return {**{f"lambda_{n}": float(v) for n, v in zip(self.names, self.lam, strict=True)},
+                "lambda": float(self.lam.sum())}  # fmt: skip
+
+    def final(self) -> dict[str, Any]:
+        return {"lambda": {n: float(v) for n, v in zip(self.names, self.lam, strict=True)}}
+
+
+class AdamDual(Multiplier):
+    """``lambda <- clip(lambda + Adam(J_c - d), 0, lambda_max)`` per term, on the relative violation.
+
+    Adam (Kingma & Ba 2015, betas 0.9 / 0.999) normalises the step by the
+    running size of the violation, so a step is at most about ``lr`` and the
+    rule does not depend on the cost's units.
+    """
+
+    def __init__(self, names: Sequence[str], limits: np.ndarray, lr: float, lam_init: float, lam_max: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):  # fmt: skip
+        self.names = list(names)
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.lr, self.lam_max, self.betas, self.eps = float(lr), float(lam_max), betas, eps
+        self.lam = np.full(len(self.names), float(lam_init))
+        self._m = np.zeros_like(self.lam)
+        self._v = np.zeros_like(self.lam)
+        self._t = 0
+
+    def step(self, measured: np.ndarray) -> np.ndarray:
+        """One Adam ascent step on ``measured - d`` (a J_c or a CVaR estimate per term); returns lambda."""
+        g = relative_violation(measured, self.limits)  # ascent direction of the Lagrangian in lambda
+        b1, b2 = self.betas
+        self._t += 1
+        self._m = b1 * self._m + (1 - b1) * g
+        self._v = b2 * self._v + (1 - b2) * g * g
+        m_hat = self._m / (1 - b1**self._t)
+        v_hat = self._v / (1 - b2**self._t)
+        self.lam = np.clip(self.lam + self.lr * m_hat / (np.sqrt(v_hat) + self.eps), 0.0, self.lam_max)
+        return self.lam
+
+    def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
+        self.step(np.asarray(costs, dtype=np.float64).mean(0))
+
+
+class PIDLagrangian(Multiplier):
+    """Stooke et al.'s Algorithm 2 per cost term, on the relative violation ``delta = (J_c - d) / d``::
+
+        delta_p = EMA(delta)                          (proportional, weight ``ema`` on the old value)
+        I       = clip(I + delta, 0, lambda_max / K_I) (integral, projected, with an anti-windup cap)
+        partial = [EMA(J_c/d)(k) - EMA(J_c/d)(k - d_delay)]_+   (derivative: only rising cost counts)
+        lambda  = clip(K_P delta_p + K_I I + K_D partial, 0, lambda_max)
+
+    The anti-windup cap and the clip are ours (OmniSafe's ``PIDLagrangian``
+    clips lambda at ``penalty_max`` but lets the integral grow): they keep
+    lambda bounded under a violation that never ends.
+    """
+
+    def __init__(self, names: Sequence[str], limits: np.ndarray, kp: float, ki: float, kd: float, d_delay: int,
+                 ema: float, lam_max: float):  # fmt: skip
+        self.names = list(names)
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.kp, self.ki, self.kd, self.ema, self.lam_max = kp, ki, kd, ema, lam_max
+        self.integral = np.zeros_like(self.limits)
+        self.delta_p = np.zeros_like(self.limits)
+        self.cost_d = np.zeros_like(self.limits)
+        self.history: deque[np.ndarray] = deque(maxlen=max(1, int(d_delay)))
+        self.lam = np.zeros_like(self.limits)
+        self._started = False
+
+    def step(self, j_c: np.ndarray) -> np.ndarray:
+        """Feed the batch's mean episodic cost per term; returns the new multipliers."""
+        delta = relative_violation(j_c, self.limits)
+        level = delta + 1.0  # J_c / d
+        if not self._started:  # start the EMAs at the first measurement, not at 0
+            self.delta_p, self.cost_d, self._started = delta.copy(), level.copy(), True
+        else:
+            self.delta_p = self.ema * self.delta_p + (1 - self.ema) * delta
+            self.cost_d = self.ema * self.cost_d + (1 - self.ema) * level
+        i_max = self.lam_max / self.ki if self.ki > 0 else np.inf
+        self.integral = np.clip(self.integral + delta, 0.0, i_max)
+        past = self.history[0] if len(self.history) == self.history.maxlen else self.cost_d
+        partial = np.maximum(self.cost_d - past, 0.0)
+        self.history.append(self.cost_d.copy())
+        self.lam = np.clip(self.kp * self.delta_p + self.ki * self.integral + self.kd * partial, 0.0, self.lam_max)
+        return self.lam
+
+    def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
+        self.step(np.asarray(costs, dtype=np.float64).mean(0))
+
+
+def ru_cvar(z: np.ndarray, eta: np.ndarray, alpha: float) -> np.ndarray:
+    """The Rockafellar–Uryasev objective ``eta + mean((z - eta)_+) / (1 - alpha)`` per term; z is (E, m)."""
+    return eta + np.maximum(z - eta, 0.0).mean(0) / (1.0 - alpha)
+
+
+class CVaRDual(Multiplier):
+    """``CVaR_alpha(Z_i) <= d_i`` through RU's auxiliary ``eta_i`` and an Adam dual step on the CVaR estimate.
+
+    * **eta**: the minimiser over eta of the RU objective is the
+      alpha-quantile (VaR) of Z (Rockafellar & Uryasev 2000, Theorem 1).
+      It is estimated from **finished episodes only** (the last ``window``
+      of them, over iterations), the population whose VaR it is; ``eta``
+      moves there by an EMA with weight ``eta_ema``.
+    * **dual**: :class:`AdamDual` on ``CVaR_hat = RU(window, eta)``.
+    * **weights**: the gradient of ``E[(Z - eta)_+]`` is the score function
+      times ``1[Z > eta]``, so a step's cost advantage counts only in tail
+      episodes, weighted ``lambda_i / (1 - alpha)`` (Ying et al.'s CPPO,
+      IJCAI 2022). An episode still running at the end of the batch is
+      judged by an **undiscounted** projection of its whole cost: the cost
+      so far plus its own per-step cost rate times the steps it is expected
+      to have left (the mean length of finished episodes in the window,
+      less its age, at least 0). Both parts are undiscounted sums, the
+      quantity eta and the limit are about.
+    """
+
+    def __init__(self, names: Sequence[str], limits: np.ndarray, alpha: float, eta_ema: float, window: int,
+                 dual: AdamDual):  # fmt: skip
+        self.names = list(names)
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.alpha, self.eta_ema = float(alpha), float(eta_ema)
+        self.dual = dual
+        self.window: deque[np.ndarray] = deque(maxlen=max(1, int(window)))
+        self.window_len: deque[int] = deque(maxlen=max(1, int(window)))
+        self.eta: np.ndarray | None = None
+        self.cvar_hat = np.full(len(self.names), np.nan)
+        self.var_window = np.full(len(self.names), np.nan)
+        self.tail_frac = float("nan")
+
+    @property
+    def lam(self) -> np.ndarray:  # type: ignore[override]
+        return self.dual.lam
+
+    def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
+        self.window.extend(np.asarray(costs, dtype=np.float64))
+        if lengths is not None:
+            self.window_len.extend(int(x) for x in lengths)
+        z = np.array(self.window)
+        self.var_window = np.quantile(z, self.alpha, axis=0, method="inverted_cdf")
+        self.eta = self.var_window if self.eta is None else (1 - self.eta_ema) * self.eta + self.eta_ema * self.var_window
+        self.cvar_hat = ru_cvar(z, self.eta, self.alpha)
+        self.dual.step(self.cvar_hat)
+
+    def projected_costs(self, ro) -> np.ndarray:
+        """(E, m): each episode's undiscounted total cost, projected for the unfinished ones (see above)."""
+        z = ro.episode_costs.copy()
+        open_ = ~ro.episode_finished
+        if open_.any():
+            mean_len = float(np.mean(self.window_len)) if self.window_len else float(ro.episode_lengths.max())
+            age = np.maximum(ro.episode_lengths[open_], 1)
+            left = np.maximum(mean_len - age, 0.0)
+            z[open_] += z[open_] / age[:, None] * left[:, None]
+        return z
+
+    def cost_weights(self, ro, finished_costs: np.ndarray | None = None) -> np.ndarray:
+        if self.eta is None:  # no finished episode yet: a mean-cost step, as ppo_lagrangian
+            return self.lam
+        tail = (self.projected_costs(ro) > self.eta)[ro.episode_id]  # (T, N, m)
+        self.tail_frac = float(tail.mean())
+        return tail * (self.lam / (1.0 - self.alpha))
+
+    def columns(self) -> list[str]:
+        return [*super().columns(), *(f"cvar_{n}" for n in self.names), *(f"eta_{n}" for n in self.names),
+                "tail_frac"]  # fmt: skip
+
+    def row(self) -> dict[str, float]:
+        eta = self.eta if self.eta is not None else np.full(len(self.names), np.nan)
+        out = super().row()
+        out.update({f"cvar_{n}": float(v) for n, v in zip(self.names, self.cvar_hat, strict=True)})
+        out.update({f"eta_{n}": float(v) for n, v in zip(self.names, eta, strict=True)})
+        out["tail_frac"] = self.tail_frac
+        return out
+
+    def final(self) -> dict[str, Any]:
+        eta = self.eta if self.eta is not None else np.zeros(len(self.names))
+        return {
+            **super().final(),
+            "eta": {n: float(v) for n, v in zip(self.names, eta, strict=True)},
+            "var_finished": {n: float(v) for n, v in zip(self.names, self.var_window, strict=True)},
+        }
