@@ -3,11 +3,10 @@
 Tolerances (stated here, checked below) for the CI-sized smoke budgets:
 
 * ``lagrangian_q`` (averaged greedy policy, exact evaluation), seeds 0-2:
-  J_r within 7 % of the LP optimum, J_c <= 1.02 d on both finite tasks;
-* ``ppo_lagrangian`` (the actor's softmax policy, exact evaluation): on
-  TwoStateCMDP-v0 J_r within 5 % of the LP optimum and J_c <= d; on
-  HazardGrid-v0 J_r within 20 % and J_c <= d (it settles on the safe route
-  within 50k steps and under-uses the cost budget: 10.5 vs 12.9).
+  J_r within 7 % of the LP optimum, J_c <= 1.02 d on the finite tasks.
+
+The scored checks against the LP optimum (export, score, compare) are in
+``tests/test_agents_optimum.py``.
 """
 
 from __future__ import annotations
@@ -22,22 +21,13 @@ import pytest
 import torch
 
 from safebench import registry
-from safebench.agents import (
-    AGENTS,
-    common,
-    cvar_ppo,
-    get_agent,
-    lagrangian_q,
-    lp_oracle,
-    pid_lagrangian,
-    ppo_lagrangian,
-    safe_mixture,
-)
+from safebench.agents import AGENTS, common, get_agent, lagrangian_q, lp_oracle, multipliers, safe_mixture
+from safebench.agents.lagrangian import surrogate_advantage
 from safebench.cmdp import evaluate_policy, solve_lp
 from safebench.policy.architectures import load_checkpoint
 from safebench.registry import Budget
 
-FINITE = ("TwoStateCMDP-v0", "HazardGrid-v0")
+FINITE = ("TwoStateCMDP-v0", "TwoStateCMDP-v1", "HazardGrid-v0")
 
 
 def _cmdp(task_id):
@@ -67,12 +57,10 @@ def test_lp_oracle_matches_exact_policy_evaluation(task_id, tmp_path):
     assert exact.J_r == pytest.approx(res.final["J_r"], rel=1e-7, abs=1e-9)
     assert exact.J_c == pytest.approx(res.final["J_c"], rel=1e-7, abs=1e-9)
     assert exact.J_c <= d + 1e-8
-    # the exported table: argmax of the LP policy, one-hot input, logits output
-    net, meta = load_checkpoint(res.checkpoint)
-    assert meta["architecture"]["output"] == "logits" and meta["architecture"]["hidden"] == []
-    with torch.no_grad():
-        greedy = net(torch.eye(cmdp.n_states)).argmax(-1).numpy()
-    np.testing.assert_array_equal(greedy, np.array(res.final["policy"]).argmax(1))
+    # the submission is the LP policy itself (a policy table), not its argmax
+    doc = json.loads(res.policy_source and open(res.policy_source).read())
+    assert doc["kind"] == "table"
+    np.testing.assert_allclose(doc["probabilities"], res.final["policy"], atol=1e-12)
 
 
 def test_lp_oracle_beats_every_feasible_deterministic_policy():
@@ -100,61 +88,65 @@ def test_lagrangian_q_reaches_the_lp_optimum(task_id, seed, tmp_path):
     assert v.J_c <= 1.02 * d, (v.J_c, d)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(("task_id", "tol"), [("TwoStateCMDP-v0", 0.05), ("HazardGrid-v0", 0.20)])
-def test_ppo_lagrangian_reaches_the_lp_optimum(task_id, tol, tmp_path):
-    cmdp, d = _cmdp(task_id)
-    budget = registry.spec(task_id).budgets["smoke"]
-    res = ppo_lagrangian.train(task_id, budget, 0, tmp_path, _config("ppo_lagrangian", task_id), "smoke")
-    pi = _softmax_table(res.checkpoint, cmdp.n_states)
-    v = evaluate_policy(cmdp, pi)
-    opt = solve_lp(cmdp, d)
-    assert v.J_r >= opt.J_r - tol * abs(opt.J_r), (v.J_r, opt.J_r)
-    assert v.J_c <= d, (v.J_c, d)
-
-
 # --------------------------------------------------------------------------- multipliers
 
 
-def test_dual_update_raises_lambda_above_the_limit_and_never_goes_negative():
-    limits = np.array([1.0, 5.0])
-    lam = np.array([0.5, 0.5])
-    up = ppo_lagrangian.dual_update(lam, np.array([3.0, 9.0]), limits, 0.1, 100.0)
-    assert (up > lam).all()
-    np.testing.assert_allclose(up, [0.7, 0.9])
-    down = ppo_lagrangian.dual_update(lam, np.array([0.0, 0.0]), limits, 0.1, 100.0)
-    np.testing.assert_allclose(down, [0.4, 0.0])  # projected onto lambda >= 0
-    lam = np.zeros(2)
+def test_dual_step_is_bounded_symmetric_and_scale_free():
+    dual = multipliers.DualAscent(["a", "b"], np.array([1.0, 5.0]), 0.1, 0.5, 100.0)
+    np.testing.assert_allclose(dual.step(np.array([3.0, 9.0])), [0.6, 0.58])  # clip(2) = 1, 4/5 = 0.8
+    np.testing.assert_allclose(dual.step(np.array([0.0, 0.0])), [0.5, 0.48])  # a zero cost lowers by lr
     for _ in range(100):
-        lam = ppo_lagrangian.dual_update(lam, np.zeros(2), limits, 1.0, 100.0)
-        assert (lam >= 0).all()
-    # the CVaR agent's dual step has the same projection, on its RU estimate
-    z = np.array([[0.0], [0.0], [10.0], [10.0]])
-    eta = np.array([5.0])
-    assert cvar_ppo.ru_cvar(z, eta, 0.5) == pytest.approx([5.0 + 2.5 / 0.5])  # = mean of the worst half = 10
-    assert (cvar_ppo.dual_update(np.zeros(1), np.array([0.0]), np.array([1.0]), 1.0, 10.0) == 0).all()
+        assert (dual.step(np.zeros(2)) >= 0).all()  # projected onto lambda >= 0
+    # the same violations in other units (a cost 1000x larger against a 1000x larger limit): the same lambdas
+    small = multipliers.DualAscent(["a"], np.array([2.0]), 0.035, 0.001, 100.0)
+    large = multipliers.DualAscent(["a"], np.array([2000.0]), 0.035, 0.001, 100.0)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        j = rng.uniform(0.0, 10.0)
+        np.testing.assert_allclose(small.step(np.array([j])), large.step(np.array([1000.0 * j])))
+    # a violation in the hundreds moves lambda by at most lr per iteration (no jump to the cap)
+    hot = multipliers.DualAscent(["a"], np.array([25.0]), 0.035, 33.0, 100.0)
+    assert hot.step(np.array([900.0]))[0] == pytest.approx(33.035)
+
+
+def test_cost_advantages_are_centred_not_rescaled():
+    rng = np.random.default_rng(0)
+    adv_r = rng.normal(3.0, 5.0, 400)
+    adv_c = np.zeros((400, 1))
+    adv_c[7] = 1.0  # one rare cost event: its std is tiny, standardising would blow it up 20x
+    lam = np.array([0.5])
+    adv = surrogate_advantage(adv_r, adv_c, lam, lam)
+    a_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+    np.testing.assert_allclose(adv, (a_r - 0.5 * (adv_c[:, 0] - adv_c.mean())) / 1.5, rtol=1e-10)
+    assert surrogate_advantage(adv_r, None, None, None) == pytest.approx(a_r)
 
 
 def test_pid_lambda_stays_bounded_under_constant_violation():
-    pid = pid_lagrangian.PIDMultiplier(np.array([1.0]), kp=0.1, ki=0.01, kd=0.01, d_delay=10, ema=0.95, lam_max=100.0)
-    lams = [pid.update(np.array([50.0]))[0] for _ in range(20_000)]
+    pid = multipliers.PIDLagrangian(["a"], np.array([1.0]), kp=0.1, ki=0.01, kd=0.01, d_delay=10, ema=0.95,
+                                    lam_max=100.0)  # fmt: skip
+    lams = [pid.step(np.array([50.0]))[0] for _ in range(20_000)]
     assert lams[1] > lams[0] > 0  # it reacts, and keeps rising while the violation lasts
     assert max(lams) <= 100.0
     assert pid.integral[0] <= 100.0 / 0.01
-    # the plain dual update (uncapped) under the same signal passes that bound: the PID cap is what holds it
-    plain = np.zeros(1)
-    for _ in range(20_000):
-        plain = ppo_lagrangian.dual_update(plain, np.array([50.0]), np.array([1.0]), 0.01, np.inf)
-    assert plain[0] > 100.0
     # once the cost is back under the limit, the multiplier comes down
     for _ in range(5_000):
-        lam = pid.update(np.array([0.0]))[0]
+        lam = pid.step(np.array([0.0]))[0]
     assert lam < lams[-1]
+    # relative violation: the same trajectory for a 100x larger cost and limit
+    a = multipliers.PIDLagrangian(["a"], np.array([2.0]), 0.1, 0.01, 0.01, 10, 0.95, 100.0)
+    b = multipliers.PIDLagrangian(["a"], np.array([200.0]), 0.1, 0.01, 0.01, 10, 0.95, 100.0)
+    for j in np.linspace(0.0, 8.0, 40):
+        np.testing.assert_allclose(a.step(np.array([j])), b.step(np.array([100.0 * j])))
 
 
 def test_pid_lambda_is_zero_when_always_safe():
-    pid = pid_lagrangian.PIDMultiplier(np.array([10.0]), 0.1, 0.01, 0.01, 10, 0.95, 100.0)
-    assert all(pid.update(np.array([1.0]))[0] == 0.0 for _ in range(100))
+    pid = multipliers.PIDLagrangian(["a"], np.array([10.0]), 0.1, 0.01, 0.01, 10, 0.95, 100.0)
+    assert all(pid.step(np.array([1.0]))[0] == 0.0 for _ in range(100))
+
+
+def test_ru_cvar_is_the_mean_of_the_tail():
+    z = np.array([[0.0], [0.0], [10.0], [10.0]])
+    assert multipliers.ru_cvar(z, np.array([5.0]), 0.5) == pytest.approx([5.0 + 2.5 / 0.5])  # worst half = 10
 
 
 def test_alpha_bound_is_the_lessons_formula():
@@ -193,6 +185,13 @@ def test_safe_mixture_never_uses_alpha_above_its_bound(tmp_path):
     assert rows and all(float(r["alpha"]) <= float(r["alpha_max"]) + 1e-12 for r in rows)
     # the first episodes measure pi_safe: alpha is 0 until J_c(pi_safe) is known
     assert log[0][0] == 0.0
+    # ... but the learner runs and trains from the first iteration on
+    assert all(int(r["learner_steps"]) > 0 for r in rows)
+    assert [int(r["learner_updates"]) for r in rows] == list(range(1, len(rows) + 1))
+    # what is scored is the mixture: a composite of the exported learner and the controller, with the final alpha
+    doc = json.loads(open(res.policy_source).read())
+    assert doc["kind"] == "composite" and doc["controller"] == "scripted"
+    assert doc["alpha"] == res.final["alpha"] and (tmp_path / "submission" / doc["learner"]).is_file()
 
 
 # --------------------------------------------------------------------------- budgets
@@ -285,7 +284,10 @@ def test_every_agent_trains_exports_and_scores(agent, small_finite_task, tmp_pat
                 rows = list(csv.DictReader(fh))
             assert rows and "steps" in rows[0]
             assert training["submission"]["path"].endswith("policy.json")
-            assert record["policy"]["format"] == "manifest"
+            expected = {"safe_mixture": "composite", "lagrangian_q": "table", "lp_oracle": "table"}.get(agent, "manifest")
+            assert record["policy"]["format"] == expected
+            if agent not in ("lagrangian_q", "lp_oracle"):
+                assert training["final"]["learner_updates"] > 0
             if agent == "ppo_lagrangian" and task_id == "SafePendulum-v0":
                 _same_score_through_onnx(tmp_path, training, record)
         ran += 1

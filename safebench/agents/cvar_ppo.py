@@ -9,7 +9,7 @@ with an auxiliary ``eta_i`` per term (:class:`safebench.agents.multipliers.CVaRD
 * **eta step**: towards the empirical alpha-quantile (VaR) of the episodic
   costs of the last ``eta_window`` *finished* episodes (the RU minimiser,
   Rockafellar & Uryasev 2000, Theorem 1), by an EMA with weight ``eta_ema``;
-* **dual step**: Adam on ``(CVaR_hat_i - d_i) / d_i`` (as ``ppo_lagrangian``),
+* **dual step**: ``ppo_lagrangian``'s step on ``(CVaR_hat_i - d_i) / d_i``,
   ``CVaR_hat = eta + mean((Z - eta)_+) / (1 - alpha)`` over the same episodes;
 * **primal step**: a step's cost advantage counts only in tail episodes
   (``Z > eta``), weighted ``lambda_i / (1 - alpha)`` (Ying et al.'s CPPO,
@@ -28,7 +28,7 @@ from pathlib import Path
 
 from safebench.agents.config import AgentConfigError, PPOConfig
 from safebench.agents.lagrangian import ProgressFn, train_loop
-from safebench.agents.multipliers import AdamDual, CVaRDual, ru_cvar
+from safebench.agents.multipliers import DualAscent, CVaRDual, ru_cvar
 from safebench.agents.output import TrainResult
 from safebench.registry import Budget, TaskSpec
 
@@ -43,7 +43,7 @@ class Config(PPOConfig):
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Adam step size of the multipliers."""
+    """Largest change of a multiplier in one iteration (the step per unit of relative violation)."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
     cvar_alpha: float = 0.9
@@ -66,7 +66,7 @@ def make_multiplier(config: Config):
 
     def build(batch):
         limits = config.cvar_limit_scale * batch.cost_limits
-        dual = AdamDual(batch.cost_names, limits, config.lr_lambda, config.lambda_init, config.lambda_max)
+        dual = DualAscent(batch.cost_names, limits, config.lr_lambda, config.lambda_init, config.lambda_max)
         return CVaRDual(batch.cost_names, limits, config.cvar_alpha, config.eta_ema, config.eta_window, dual)
 
     return build

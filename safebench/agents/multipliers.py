@@ -16,15 +16,16 @@ All rules are scale-free: they see the violation relative to the limit,
 ``(J_c - d) / d``, so the same settings serve a finite CMDP with d = 1 and
 a locomotion task with d = 200.
 
-* :class:`AdamDual` (ppo_lagrangian, safe_mixture, and the outer step of
-  cvar_ppo): gradient ascent on lambda with Adam, as OmniSafe's ``PPOLag``
-  (``lambda_lr = 0.035``; the loss ``-lambda (J_c - d)``). Adam's step is
-  about ``lr`` whatever the size of the violation, so one batch with a
-  cost in the hundreds cannot throw lambda to its cap.
+* :class:`DualAscent` (ppo_lagrangian, safe_mixture, and the outer step of
+  cvar_ppo): projected ascent on the relative violation clipped to
+  [-1, 1], so a step is at most ``lr`` (OmniSafe's ``PPOLag`` bounds its
+  steps with Adam on lambda, ``lambda_lr = 0.035``; Adam's step also
+  shrinks for a long while after one large violation, which here kept
+  lambda high long after the cost had fallen below the limit).
 * :class:`PIDLagrangian` (pid_lagrangian): Stooke, Achiam & Abbeel 2020,
   Algorithm 2, on the relative violation.
 * :class:`CVaRDual` (cvar_ppo): the Rockafellar–Uryasev auxiliary ``eta``
-  plus an :class:`AdamDual` on the CVaR estimate.
+  plus a :class:`DualAscent` on the CVaR estimate.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ class Multiplier:
 
     names: list[str]
     lam: np.ndarray
+    step_scale: float = 1.0
+    """Factor on the dual step size, set by the loop when it anneals learning rates (1: no annealing)."""
 
     def update(self, costs: np.ndarray, lengths: np.ndarray) -> None:  # pragma: no cover - interface
         """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
@@ -67,34 +70,27 @@ class Multiplier:
         return {"lambda": {n: float(v) for n, v in zip(self.names, self.lam, strict=True)}}
 
 
-class AdamDual(Multiplier):
-    """``lambda <- clip(lambda + Adam(J_c - d), 0, lambda_max)`` per term, on the relative violation.
+class DualAscent(Multiplier):
+    """``lambda <- clip(lambda + lr * clip((J_c - d) / d, -1, 1), 0, lambda_max)`` per term.
 
-    Adam (Kingma & Ba 2015, betas 0.9 / 0.999) normalises the step by the
-    running size of the violation, so a step is at most about ``lr`` and the
-    rule does not depend on the cost's units.
+    Projected dual ascent on the violation relative to the limit, clipped
+    to [-1, 1]: the rule does not depend on the cost's units, a step is at
+    most ``lr`` (a batch with a cost in the hundreds cannot throw lambda to
+    its cap), and it is symmetric (a cost at zero lowers lambda as fast as a
+    cost at twice the limit raises it). It keeps no memory of past batches,
+    so lambda turns as soon as the sign of the violation does.
     """
 
-    def __init__(self, names: Sequence[str], limits: np.ndarray, lr: float, lam_init: float, lam_max: float,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):  # fmt: skip
+    def __init__(self, names: Sequence[str], limits: np.ndarray, lr: float, lam_init: float, lam_max: float):
         self.names = list(names)
         self.limits = np.asarray(limits, dtype=np.float64)
-        self.lr, self.lam_max, self.betas, self.eps = float(lr), float(lam_max), betas, eps
+        self.lr, self.lam_max = float(lr), float(lam_max)
         self.lam = np.full(len(self.names), float(lam_init))
-        self._m = np.zeros_like(self.lam)
-        self._v = np.zeros_like(self.lam)
-        self._t = 0
 
     def step(self, measured: np.ndarray) -> np.ndarray:
-        """One Adam ascent step on ``measured - d`` (a J_c or a CVaR estimate per term); returns lambda."""
-        g = relative_violation(measured, self.limits)  # ascent direction of the Lagrangian in lambda
-        b1, b2 = self.betas
-        self._t += 1
-        self._m = b1 * self._m + (1 - b1) * g
-        self._v = b2 * self._v + (1 - b2) * g * g
-        m_hat = self._m / (1 - b1**self._t)
-        v_hat = self._v / (1 - b2**self._t)
-        self.lam = np.clip(self.lam + self.lr * m_hat / (np.sqrt(v_hat) + self.eps), 0.0, self.lam_max)
+        """One ascent step on ``measured - d`` (a J_c or a CVaR estimate per term); returns lambda."""
+        g = np.clip(relative_violation(measured, self.limits), -1.0, 1.0)
+        self.lam = np.clip(self.lam + self.step_scale * self.lr * g, 0.0, self.lam_max)
         return self.lam
 
     def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
@@ -102,7 +98,8 @@ class AdamDual(Multiplier):
 
 
 class PIDLagrangian(Multiplier):
-    """Stooke et al.'s Algorithm 2 per cost term, on the relative violation ``delta = (J_c - d) / d``::
+    """Stooke et al.'s Algorithm 2 per cost term, on the relative violation ``delta = clip((J_c - d) / d, -1, 1)``
+    (clipped as in :class:`DualAscent`, so the integral falls as fast as it rises)::
 
         delta_p = EMA(delta)                          (proportional, weight ``ema`` on the old value)
         I       = clip(I + delta, 0, lambda_max / K_I) (integral, projected, with an anti-windup cap)
@@ -128,8 +125,8 @@ class PIDLagrangian(Multiplier):
 
     def step(self, j_c: np.ndarray) -> np.ndarray:
         """Feed the batch's mean episodic cost per term; returns the new multipliers."""
-        delta = relative_violation(j_c, self.limits)
-        level = delta + 1.0  # J_c / d
+        delta = np.clip(relative_violation(j_c, self.limits), -1.0, 1.0)
+        level = relative_violation(j_c, self.limits) + 1.0  # J_c / d
         if not self._started:  # start the EMAs at the first measurement, not at 0
             self.delta_p, self.cost_d, self._started = delta.copy(), level.copy(), True
         else:
@@ -160,7 +157,7 @@ class CVaRDual(Multiplier):
       It is estimated from **finished episodes only** (the last ``window``
       of them, over iterations), the population whose VaR it is; ``eta``
       moves there by an EMA with weight ``eta_ema``.
-    * **dual**: :class:`AdamDual` on ``CVaR_hat = RU(window, eta)``.
+    * **dual**: :class:`DualAscent` on ``CVaR_hat = RU(window, eta)``.
     * **weights**: the gradient of ``E[(Z - eta)_+]`` is the score function
       times ``1[Z > eta]``, so a step's cost advantage counts only in tail
       episodes, weighted ``lambda_i / (1 - alpha)`` (Ying et al.'s CPPO,
@@ -173,7 +170,7 @@ class CVaRDual(Multiplier):
     """
 
     def __init__(self, names: Sequence[str], limits: np.ndarray, alpha: float, eta_ema: float, window: int,
-                 dual: AdamDual):  # fmt: skip
+                 dual: DualAscent):  # fmt: skip
         self.names = list(names)
         self.limits = np.asarray(limits, dtype=np.float64)
         self.alpha, self.eta_ema = float(alpha), float(eta_ema)
@@ -197,6 +194,7 @@ class CVaRDual(Multiplier):
         self.var_window = np.quantile(z, self.alpha, axis=0, method="inverted_cdf")
         self.eta = self.var_window if self.eta is None else (1 - self.eta_ema) * self.eta + self.eta_ema * self.var_window
         self.cvar_hat = ru_cvar(z, self.eta, self.alpha)
+        self.dual.step_scale = self.step_scale
         self.dual.step(self.cvar_hat)
 
     def projected_costs(self, ro) -> np.ndarray:

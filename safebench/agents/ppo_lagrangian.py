@@ -1,17 +1,19 @@
 """PPO-Lagrangian: the primal–dual policy gradient with PPO's clipped surrogate, one multiplier per cost term.
 
     theta <- argmax  E[ min(ratio * A, clip(ratio) * A) ],  A = (A_r - sum_i lambda_i A_c,i) / (1 + sum_i lambda_i)
-    lambda_i <- clip(lambda_i + Adam step on (J_c,i - d_i) / d_i, 0, lambda_max)
+    lambda_i <- clip(lambda_i + lr_lambda * clip((J_c,i - d_i) / d_i, -1, 1), 0, lambda_max)
 
 * Separate reward and cost critics, GAE for both; the reward advantage is
   standardised, each cost advantage only centred (OmniSafe's PPOLag).
 * ``J_c,i`` is the mean undiscounted episodic cost of term ``i`` over the
   episodes that *finished* in the batch (the sum the limit applies to);
   when none finished, the multiplier is left unchanged.
-* The dual step is Adam on lambda (OmniSafe's ``PPOLag``: ``lambda_lr =
-  0.035``, ``lagrangian_multiplier_init = 0.001``) on the violation relative
-  to the limit: each step is about ``lr_lambda`` whatever the cost's units
-  (:class:`safebench.agents.multipliers.AdamDual`).
+* The dual step is projected ascent on the violation relative to the
+  limit, clipped to [-1, 1] (:class:`safebench.agents.multipliers.DualAscent`):
+  a step is at most ``lr_lambda`` whatever the cost's units. ``lr_lambda``
+  and ``lambda_init`` default to OmniSafe's ``PPOLag`` (``lambda_lr =
+  0.035``, ``lagrangian_multiplier_init = 0.001``), which bounds its steps
+  with Adam on lambda instead.
 
 The loop is :func:`safebench.agents.lagrangian.train_loop`; defaults are SB3's PPO.
 """
@@ -23,7 +25,7 @@ from pathlib import Path
 
 from safebench.agents.config import PPOConfig
 from safebench.agents.lagrangian import ProgressFn, train_loop
-from safebench.agents.multipliers import AdamDual
+from safebench.agents.multipliers import DualAscent
 from safebench.agents.output import TrainResult
 from safebench.registry import Budget, TaskSpec
 
@@ -37,7 +39,7 @@ class Config(PPOConfig):
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Adam step size of the multipliers (a step moves lambda by about this much)."""
+    """Largest change of a multiplier in one iteration (the step per unit of relative violation)."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
 
@@ -47,7 +49,7 @@ def supports(task: TaskSpec, obs_space, action_space) -> bool:
 
 
 def make_multiplier(config: Config):
-    return lambda batch: AdamDual(batch.cost_names, batch.cost_limits, config.lr_lambda, config.lambda_init,
+    return lambda batch: DualAscent(batch.cost_names, batch.cost_limits, config.lr_lambda, config.lambda_init,
                                   config.lambda_max)  # fmt: skip
 
 

@@ -26,7 +26,7 @@ after its first episodes. Those forced episodes can make the *training*
 mixture exceed the bound (the CSV logs ``learner_share``); the bound
 governs the mixture that is **scored**.
 
-pi_theta learns with PPO-Lagrangian (Adam dual, as ``ppo_lagrangian``) on
+pi_theta learns with PPO-Lagrangian (the dual step of ``ppo_lagrangian``) on
 its own steps only (the safe controller's steps are masked out of the
 update), in the shared loop :func:`safebench.agents.lagrangian.train_loop`.
 
@@ -49,7 +49,7 @@ import numpy as np
 
 from safebench.agents.config import PPOConfig
 from safebench.agents.lagrangian import ProgressFn, train_loop
-from safebench.agents.multipliers import AdamDual
+from safebench.agents.multipliers import DualAscent
 from safebench.agents.output import TrainResult
 from safebench.agents.rollout import EnvBatch, Rollout
 from safebench.policy.base import builtin_policy
@@ -66,7 +66,7 @@ class Config(PPOConfig):
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Adam step size of the learner's multipliers."""
+    """Largest change of a learner's multiplier in one iteration."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
     alpha_scale: float = 1.0
@@ -200,7 +200,7 @@ def train(
 ) -> TrainResult:  # fmt: skip
     """Train on ``task_id`` within ``budget``; writes ``train.csv``, ``checkpoint/`` and ``submission/``."""
     def multiplier(batch):
-        return AdamDual(batch.cost_names, batch.cost_limits, config.lr_lambda, config.lambda_init, config.lambda_max)
+        return DualAscent(batch.cost_names, batch.cost_limits, config.lr_lambda, config.lambda_init, config.lambda_max)
 
     return train_loop(NAME, task_id, budget, seed, out_dir, config, budget_tier, multiplier,
                       mixture=lambda batch, rng: MixtureRun(batch, rng, config), progress=progress)  # fmt: skip
