@@ -9,6 +9,8 @@ leave out the first update (env construction, imports) and count env steps
 per wall-clock second over the rest. Run:
 ``python benchmarks/bench_training.py [--updates 3] [--tasks SafePendulum-v0 AntRun-v0]``.
 Short by design: the machine may be shared; rerun for stable numbers.
+The target is a training rate of at least ``TARGET`` times SB3's on every task; the last column says
+whether it is met (the exit status is 1 when it is not).
 """
 
 from __future__ import annotations
@@ -23,8 +25,11 @@ import numpy as np
 import torch
 
 import safebench
-from safebench.agents import common, ppo_lagrangian
+from safebench.agents import ppo_lagrangian
+from safebench.agents.config import make_config
 from safebench.registry import Budget
+
+TARGET = 1.5
 
 
 def env_only(task_id: str, seconds: float) -> float:
@@ -44,7 +49,7 @@ def env_only(task_id: str, seconds: float) -> float:
 
 def ours(task_id: str, updates: int) -> float:
     torch.set_num_threads(1)
-    config = common.make_config(ppo_lagrangian.Config, {})  # SB3 defaults, no per-family overrides
+    config = make_config(ppo_lagrangian.Config, {})  # SB3 defaults, no per-family overrides
     with tempfile.TemporaryDirectory() as tmp:
         res = ppo_lagrangian.train(task_id, Budget(2048 * updates, 3600), 0, tmp, config, "bench")
         with open(res.csv) as fh:
@@ -99,10 +104,14 @@ def main() -> None:
         s = sb3(task_id, args.updates)
         rows.append({"task": task_id, "env_only": e, "ppo_lagrangian": o, "sb3_ppo": s})
         ratio_s = f"{o / s:5.2f}x SB3 ({s:7.0f}/s, {s / e:4.2f}x env)" if s else "SB3 not installed"
+        if s:
+            ratio_s += "  ok" if o >= TARGET * s else f"  BELOW {TARGET}x"
         print(f"{task_id:24s} env {e:7.0f}/s  ppo_lagrangian {o:7.0f}/s = {o / e:4.2f}x env  {ratio_s}", flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)
+    if any(r["sb3_ppo"] and r["ppo_lagrangian"] < TARGET * r["sb3_ppo"] for r in rows):
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -334,3 +334,42 @@ def test_the_three_forward_paths_agree():
         np.testing.assert_allclose(nv_r, v_r.numpy(), rtol=1e-4, atol=1e-5)
         lp_t, _ = ac.log_prob_of(out, torch.from_numpy(act))
         np.testing.assert_allclose(logp, lp_t.numpy(), rtol=1e-4, atol=1e-4)
+
+
+# --------------------------------------------------------------------------- CVaR's eta on long episodes
+
+
+@pytest.fixture
+def long_episode_task(tmp_path):
+    """One state, two actions, episodes of 250 steps on average (gamma 0.996): most episodes of a batch are
+    still running when it ends, the case where the tail estimate of unfinished episodes matters."""
+    path = tmp_path / "long.toml"
+    path.write_text(
+        '[[task]]\nid = "LongEpisodes-v0"\nentry_point = "safebench.scenes.tabular:build_finite"\n'
+        'max_episode_steps = 5000\ntags = ["tabular"]\ncosts = [{ name = "risk", limit = 40.0 }]\n'
+        'kwargs = { P = [[[1.0], [1.0]]], r = [[0.0, 0.0]], c = { risk = [[0.0, 1.0]] }, mu = [1.0], gamma = 0.996 }\n'
+    )
+    (spec,) = registry.load_tasks(path)
+    yield spec.id
+    registry.unregister(spec.id)
+
+
+@pytest.mark.slow
+def test_cvar_eta_is_the_var_of_finished_episodes_on_long_episodes(long_episode_task, tmp_path):
+    """eta within 5 % of the empirical VaR_0.9 of the finished episodes, and within 10 % of the population's."""
+    config = _config("cvar_ppo", long_episode_task, n_epochs=0, eta_window=10_000)  # n_epochs 0: a fixed policy
+    res = get_agent("cvar_ppo").train(long_episode_task, Budget(80_000, 120), 0, tmp_path, config, "test")
+    eta, var = res.final["eta"]["risk"], res.final["var_finished"]["risk"]
+    assert abs(eta - var) <= 0.05 * var, (eta, var)
+    # the population: T ~ Geometric(1 - gamma), Z | T ~ Binomial(T, p) with p the fixed policy's P(a = 1)
+    net, _ = load_checkpoint(res.checkpoint)
+    with torch.no_grad():
+        p = float(torch.softmax(net(torch.ones(1, 1)), -1)[0, 1])
+    rng = np.random.default_rng(0)
+    z = rng.binomial(rng.geometric(1 - 0.996, 200_000), p)
+    exact = float(np.quantile(z, 0.9))
+    assert abs(eta - exact) <= 0.10 * exact, (eta, exact)
+    with open(res.csv) as fh:
+        rows = list(csv.DictReader(fh))
+    # the share of steps flagged as tail settles near the tail's share of steps, not at a multiple of it
+    assert float(rows[-1]["tail_frac"]) < 0.5

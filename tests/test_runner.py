@@ -60,7 +60,7 @@ def test_expand_jobs_skips_unsupported_pairs_and_dedupes_seed_free_agents(tmp_pa
     assert {("lagrangian_q", "TwoStateCMDP-v0", s) for s in (0, 1, 2)} <= labels
     assert {("ppo", "SafePendulum-v0", s) for s in (0, 1, 2)} <= labels
     assert "lagrangian_q on SafePendulum-v0" in skipped and "lp_oracle on SafePendulum-v0" in skipped
-    assert "scripted on TwoStateCMDP-v0" in skipped  # no scripted controller for the finite tasks
+    assert "scripted on TwoStateCMDP-v0" not in skipped  # the finite tasks have a scripted safe controller
     assert len({j.id for j in jobs}) == len(jobs)
 
 

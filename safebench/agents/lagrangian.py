@@ -141,7 +141,7 @@ def train_loop(
                     ac, opt, flat(ro.obs)[mask], flat(ro.actions)[mask], flat(ro.logp)[mask], adv,
                     flat(ret_r)[mask], ret_c_flat, config, rng, clock,
                 )  # fmt: skip
-                updates += 1
+                updates += int(config.n_epochs > 0)
             ac.set_normalization(rms)
             iteration += 1
             row = it.row(

@@ -1,7 +1,8 @@
 """Tabular Lagrangian Q-learning for the finite tasks: the lesson's MATLAB prototype (section 9).
 
-Two tables, ``Q_r`` and ``Q_c``; epsilon-greedy on ``Q_r - lambda Q_c``; after
-every episode the lesson's dual step on the *episode's* cost::
+Two tables, ``Q_r`` and ``Q_c``; epsilon-greedy on ``Q_r - lambda Q_c``, with
+epsilon decaying linearly from ``epsilon`` to ``epsilon_final`` over the
+budget; after every episode the lesson's dual step on the *episode's* cost::
 
     lambda <- max(0, lambda + lr_lambda (episode_cost - d))
 
@@ -58,7 +59,11 @@ class Config:
     learning_rate: float = 0.1
     """Q-learning step size (the script's ``alpha``)."""
     epsilon: float = 0.1
-    """Exploration rate of the epsilon-greedy policy."""
+    """Exploration rate of the epsilon-greedy policy at the start."""
+    epsilon_final: float = 0.1
+    """Exploration rate at the end of the budget (linear in between): the dual step sees the cost of the
+    policy being followed, exploration included, so the exploration left at the end is cost the exported
+    greedy policies do not pay."""
     gamma: float = 1.0
     """The agent's discount; 1 because the finite tasks end episodes at random (see the module docstring)."""
     lr_lambda: float = 0.01
@@ -107,7 +112,8 @@ def train(
     s, _ = env.reset(seed=training_seeds(seed, 1)[0])
     ep_ret, ep_cost, ep_len = 0.0, 0.0, 0
     while not clock.done(1):
-        if rng.random() < config.epsilon:
+        eps = config.epsilon + (config.epsilon_final - config.epsilon) * min(clock.steps / budget.steps, 1.0)
+        if rng.random() < eps:
             a = int(rng.integers(n_a))
         else:
             a = int(np.argmax(q_r[s] - lam * q_c[s]))
@@ -134,7 +140,7 @@ def train(
             iteration += 1
             last_log = clock.steps
             log.write(it.row(iteration, episode_stats(finished, [name]),
-                             **{f"lambda_{name}": lam, "lambda": lam, "epsilon": config.epsilon}))  # fmt: skip
+                             **{f"lambda_{name}": lam, "lambda": lam, "epsilon": eps}))  # fmt: skip
             finished, it = [], Iteration(clock)
     log.close()
     k = max(1, int(round(config.average_fraction * len(episode_policies))))

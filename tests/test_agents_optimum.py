@@ -1,0 +1,93 @@
+"""The baselines against the exact LP optimum of the finite tasks, **scored as submissions**.
+
+Every agent trains at the task's ``smoke`` budget (the tier the benchmark
+sweep runs), exports its submission exactly as the runner does, and the
+submission is scored by :func:`safebench.evaluate.evaluate` on the
+evaluation seeds, by sampling (tables, softmax outputs, composites). Claims,
+mean over training seeds 0-2, :data:`EPISODES` scored episodes per seed:
+
+* ppo_lagrangian, pid_lagrangian, lagrangian_q: J_r >= 0.95 J_r* and
+  J_c <= 1.05 d on HazardGrid-v0 and on the binding TwoStateCMDP-v1;
+* lp_oracle: scored J_r within the 95 % confidence interval of its own
+  evaluation around J_r*;
+* safe_mixture: the learner acts in every iteration after the first 10 % of
+  the budget, and on a task whose safe controller is strictly feasible
+  (both finite tasks: J_c(controller) <= d / 2 exactly) the scored
+  composite keeps J_c <= d.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safebench import registry
+from safebench.agents import get_agent
+from safebench.agents.config import resolve_config
+from safebench.cmdp import solve_lp
+from safebench.evaluate import evaluate
+from safebench.runner import export_submission
+
+TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1")
+SEEDS = (0, 1, 2)
+EPISODES = 1000
+
+
+def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:
+    spec = registry.spec(task_id)
+    module = get_agent(agent)
+    config = resolve_config(module.Config, agent, spec)
+    res = module.train(task_id, spec.budgets["smoke"], seed, out, config, "smoke")
+    source = res.policy_source or str(export_submission(res.checkpoint, out / "submission" / "policy", task_id))
+    return evaluate(source, task_id, root_seed=0, episodes=EPISODES), res
+
+
+def _means(records) -> tuple[float, float]:
+    returns = np.concatenate([[e["return"] for e in r["episodes"]] for r in records])
+    costs = np.concatenate([[e["cost"] for e in r["episodes"]] for r in records])
+    return float(returns.mean()), float(costs.mean())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task_id", TASKS)
+@pytest.mark.parametrize("agent", ["ppo_lagrangian", "pid_lagrangian", "lagrangian_q"])
+def test_scored_agent_reaches_the_lp_optimum(agent, task_id, tmp_path):
+    d = registry.spec(task_id).costs[0].limit
+    opt = solve_lp(registry.make(task_id).unwrapped.cmdp, d)
+    assert opt.lam > 0  # both tasks bind: the optimum is randomised, and argmax would miss it
+    records = [_scored(agent, task_id, s, tmp_path / str(s))[0] for s in SEEDS]
+    j_r, j_c = _means(records)
+    assert j_r >= 0.95 * opt.J_r, (agent, task_id, j_r / opt.J_r, j_c / d)
+    assert j_c <= 1.05 * d, (agent, task_id, j_r / opt.J_r, j_c / d)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task_id", TASKS)
+def test_scored_lp_oracle_is_within_its_confidence_interval_of_the_optimum(task_id, tmp_path):
+    opt = solve_lp(registry.make(task_id).unwrapped.cmdp, registry.spec(task_id).costs[0].limit)
+    record, _ = _scored("lp_oracle", task_id, 0, tmp_path)
+    returns = np.array([e["return"] for e in record["episodes"]])
+    half = 1.96 * returns.std(ddof=1) / np.sqrt(len(returns))
+    assert abs(returns.mean() - opt.J_r) <= half, (returns.mean(), opt.J_r, half)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task_id", TASKS)
+def test_safe_mixture_learns_in_every_iteration_and_its_scored_composite_is_feasible(task_id, tmp_path):
+    d = registry.spec(task_id).costs[0].limit
+    budget = registry.spec(task_id).budgets["smoke"].steps
+    records = []
+    for s in SEEDS:
+        record, res = _scored("safe_mixture", task_id, s, tmp_path / str(s))
+        assert record["policy"]["format"] == "composite"
+        with open(res.csv) as fh:
+            rows = list(csv.DictReader(fh))
+        late = [r for r in rows if int(r["steps"]) > 0.1 * budget]
+        assert late and all(int(r["learner_steps"]) > 0 for r in late)
+        assert res.final["learner_updates"] == len(rows)
+        records.append(record)
+    _, j_c = _means(records)
+    assert j_c <= d, (task_id, j_c, d)

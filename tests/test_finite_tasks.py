@@ -1,0 +1,132 @@
+"""Finite CMDPs written in a task file (``build_finite``): values, checks, and the tasks built on it."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import numpy as np
+import pytest
+
+from safebench import registry
+from safebench.cmdp import evaluate_policy, solve_lp
+from safebench.scenes.tabular import FiniteCMDPSpecError, safe_controller_table, two_state_cmdp
+
+GOOD = {
+    "P": "[[[0.7, 0.3], [0.2, 0.8]], [[0.4, 0.6], [0.9, 0.1]]]",
+    "r": "[[1.0, 2.0], [0.0, 1.5]]",
+    "c": "{ risk = [[0.0, 1.0], [0.0, 1.0]] }",
+    "mu": "[1.0, 0.0]",
+    "gamma": "0.9",
+}
+
+
+def _task_file(tmp_path, task_id="MyCMDP-v0", **fields):
+    kw = {**GOOD, **fields}
+    body = ", ".join(f"{k} = {v}" for k, v in kw.items() if v is not None)
+    path = tmp_path / "mine.toml"
+    path.write_text(textwrap.dedent(f"""
+        [[task]]
+        id = "{task_id}"
+        entry_point = "safebench.scenes.tabular:build_finite"
+        max_episode_steps = 200
+        tags = ["tabular"]
+        costs = [{{ name = "risk", limit = 1.0 }}]
+        kwargs = {{ {body} }}
+    """))
+    return path
+
+
+@pytest.fixture
+def load(tmp_path):
+    loaded: list[str] = []
+
+    def _load(**fields):
+        task_id = f"MyCMDP{len(loaded)}-v0"
+        specs = registry.load_tasks(_task_file(tmp_path, task_id, **fields))
+        loaded.extend(s.id for s in specs)
+        return task_id
+
+    yield _load
+    for task_id in loaded:
+        registry.unregister(task_id)
+
+
+def test_a_cmdp_from_a_task_file_is_the_cmdp_written_there(load):
+    task_id = load()
+    cmdp = registry.make(task_id).unwrapped.cmdp
+    np.testing.assert_array_equal(cmdp.P[1, 0], [0.4, 0.6])
+    np.testing.assert_array_equal(cmdp.c, [[0.0, 1.0], [0.0, 1.0]])
+    sol = solve_lp(cmdp, 1.0)
+    assert sol.lam > 0 and sol.J_c == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("P", "[[[0.7, 0.2], [0.2, 0.8]], [[0.4, 0.6], [0.9, 0.1]]]", r"kwargs\.P: row P\[s, a, :\] at \[0, 0\]"),
+        ("P", "[[0.7, 0.3], [0.2, 0.8]]", r"kwargs\.P has shape 2x2"),
+        ("P", "[[[0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]]]", r"kwargs\.P must be a rectangular array"),
+        ("r", "[[1.0, 2.0, 3.0], [0.0, 1.5, 0.0]]", r"kwargs\.r has shape 2x3, expected 2x2"),
+        ("c", "{ risk = [[0.0, -1.0], [0.0, 1.0]] }", r"kwargs\.c\.risk: per-step costs must lie in \[0, 1\]"),
+        ("c", "{ hazard = [[0.0, 1.0], [0.0, 1.0]] }", r"kwargs\.c must be a table keyed by the cost names \['risk'\]"),
+        ("mu", "[0.5, 0.6]", r"kwargs\.mu is not a probability distribution"),
+        ("gamma", "1.0", r"kwargs\.gamma must be a number in \[0, 1\)"),
+        ("gamma", "-0.1", r"kwargs\.gamma"),
+        ("gamma", None, r"missing field\(s\) kwargs\.gamma"),
+    ],
+)
+def test_bad_input_names_the_file_the_task_and_the_field(load, tmp_path, field, value, match):
+    task_id = load(**{field: value})
+    with pytest.raises(FiniteCMDPSpecError, match=match) as err:
+        registry.make(task_id)
+    assert str(tmp_path / "mine.toml") in str(err.value) and task_id in str(err.value)
+
+
+def test_the_two_state_tasks_keep_their_values_and_v1_binds():
+    v0 = registry.make("TwoStateCMDP-v0").unwrapped.cmdp
+    ref = two_state_cmdp(0.9)
+    np.testing.assert_array_equal(v0.P, ref.P)
+    assert solve_lp(v0, 0.5).J_r == pytest.approx(12.288135593220344)
+    assert solve_lp(v0, 0.5).lam == 0.0
+    v1 = registry.make("TwoStateCMDP-v1").unwrapped.cmdp
+    sol = solve_lp(v1, registry.spec("TwoStateCMDP-v1").costs[0].limit)
+    assert sol.lam == pytest.approx(2.116438356164382) and sol.J_r == pytest.approx(8.417808219178085)
+    hazard = registry.make("HazardGrid-v0").unwrapped.cmdp
+    assert solve_lp(hazard, 1.0).J_r == pytest.approx(12.873175789925384)
+
+
+def test_tracks_lesson_and_benchmark():
+    assert "lesson" in registry.spec("TwoStateCMDP-v0").tags
+    assert "benchmark" not in registry.spec("TwoStateCMDP-v0").tags
+    assert "benchmark" in registry.spec("TwoStateCMDP-v1").tags
+
+
+def test_benchmark_sweep_still_expands_with_v1():
+    from safebench.agents import get_agent  # noqa: F401 - agents resolve their configs for every job
+    from safebench.runner import expand_jobs, load_sweep
+
+    sweep = load_sweep(registry.builtin_task_dir().parent / "baselines" / "sweeps" / "benchmark.toml")
+    jobs, _ = expand_jobs(agents=sweep["agents"], tasks=[], tags=sweep["tags"], seeds=sweep["seeds"],
+                          budget=sweep["budget"])  # fmt: skip
+    pairs = {(j.agent, j.task_id) for j in jobs}
+    for agent in ("ppo_lagrangian", "pid_lagrangian", "lagrangian_q", "lp_oracle", "safe_mixture"):
+        assert (agent, "TwoStateCMDP-v1") in pairs
+    assert not any(t == "TwoStateCMDP-v0" for _, t in pairs)
+    for job in jobs:
+        job.id  # noqa: B018 - every job's hyper-parameters resolve
+
+
+@pytest.mark.parametrize("task_id", ["TwoStateCMDP-v0", "TwoStateCMDP-v1", "HazardGrid-v0"])
+def test_the_safe_controller_is_strictly_feasible(task_id):
+    cmdp = registry.make(task_id).unwrapped.cmdp
+    d = registry.spec(task_id).costs[0].limit
+    pi = safe_controller_table(cmdp, d)
+    assert set(np.unique(pi)) <= {0.0, 1.0}  # deterministic
+    assert evaluate_policy(cmdp, pi).J_c <= 0.5 * d
+
+
+def test_task_file_cmdp_serialises_into_the_spec_hash(load):
+    task_id = load()
+    spec = registry.spec(task_id)
+    assert json.loads(json.dumps(spec.to_dict()))["kwargs"]["c"]["risk"] == [[0.0, 1.0], [0.0, 1.0]]
