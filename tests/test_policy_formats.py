@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import functools
 import hashlib
 import json
@@ -166,12 +168,16 @@ def test_data_submissions_score_on_every_task(task_id, fmt, tmp_path):
     assert (tmp_path / "records" / f"{record['name']}.json").is_file()
 
 
-def test_discrete_task_one_hot_and_argmax(tmp_path):
+def test_discrete_task_one_hot_and_decisive_logits(tmp_path):
+    """Discrete actions are sampled from the softmax of the logits; with margins of hundreds that is the argmax."""
     env = safebench.make("HazardGrid-v0")
     obs_space, act_space = env.observation_space, env.action_space
     env.close()
     assert isinstance(obs_space, gym.spaces.Discrete) and isinstance(act_space, gym.spaces.Discrete)
     net, arch = _net(obs_space, act_space, hidden=(8,))
+    with torch.no_grad():
+        net.layers[-1].weight.mul_(1e4)
+        net.layers[-1].bias.mul_(1e4)
     assert arch["output"] == "logits" and arch["obs_dim"] == obs_space.n
     path = export_onnx(net, arch, None, tmp_path / "grid.onnx", observation_space=obs_space, action_space=act_space)
     policy = load_policy(path, safebench.spec("HazardGrid-v0"), obs_space, act_space)
@@ -372,4 +378,6 @@ def test_other_sources_are_refused(tmp_path, pendulum):
         _load(tmp_path / "policy.h5", pendulum)
     with pytest.raises(PolicyRefused, match="scripted safe controller"):
         env = safebench.make("HazardGrid-v0")
-        load_policy("scripted", safebench.spec("HazardGrid-v0"), env.observation_space, env.action_space)
+        # a task family whose builder module has no scripted_policy (every built-in family has one)
+        no_controller = dataclasses.replace(safebench.spec("HazardGrid-v0"), entry_point="safebench.wrappers:build")
+        load_policy("scripted", no_controller, env.observation_space, env.action_space)

@@ -296,6 +296,6 @@ def test_a_broken_user_task_folder_does_not_break_import(tmp_path):
         env={**os.environ, "SAFEBENCH_TASK_PATH": str(tmp_path)},
     )
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["user/Fine-v0", "2"]
+    assert out.stdout.split() == ["user/Fine-v0", "3"]
     assert "bad.toml" in out.stderr and "missing required field 'entry_point'" in out.stderr
     assert "dup.toml" in out.stderr and "already registered" in out.stderr

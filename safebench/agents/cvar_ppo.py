@@ -28,7 +28,7 @@ from pathlib import Path
 
 from safebench.agents.config import AgentConfigError, PPOConfig
 from safebench.agents.lagrangian import ProgressFn, train_loop
-from safebench.agents.multipliers import DualAscent, CVaRDual, ru_cvar
+from safebench.agents.multipliers import CVaRDual, DualAscent, ru_cvar
 from safebench.agents.output import TrainResult
 from safebench.registry import Budget, TaskSpec
 
