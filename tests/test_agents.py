@@ -152,7 +152,7 @@ def test_ru_cvar_is_the_mean_of_the_tail():
     assert multipliers.ru_cvar(z, np.array([5.0]), 0.5) == pytest.approx([5.0 + 2.5 / 0.5])  # worst half = 10
 
 
-def test_alpha_bound_is_the_lessons_formula():
+def test_alpha_bound_is_the_mixture_formula():
     # (d - J_safe) / (J_theta - J_safe), minimised over terms; a term where pi_theta is cheaper does not bind
     assert safe_mixture.alpha_bound(np.array([10.0]), np.array([2.0]), np.array([42.0])) == pytest.approx(0.2)
     b = safe_mixture.alpha_bound(np.array([10.0, 5.0]), np.array([2.0, 1.0]), np.array([42.0, 0.5]))
@@ -376,3 +376,17 @@ def test_cvar_eta_is_the_var_of_finished_episodes_on_long_episodes(long_episode_
         rows = list(csv.DictReader(fh))
     # the share of steps flagged as tail settles near the tail's share of steps, not at a multiple of it
     assert float(rows[-1]["tail_frac"]) < 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task_id", ["SafePendulum-v0", "AntRun-v0", "PandaReach-Level1-v0"])
+def test_safe_mixture_learner_acts_and_updates_in_every_iteration(task_id, tmp_path):
+    """One task per family with a scripted controller: the learner is never starved (1000-step episodes
+    included, where a per-episode draw alone would leave whole iterations without a learner episode)."""
+    config = _config("safe_mixture", task_id, n_envs=2, rollout_steps=512)
+    res = safe_mixture.train(task_id, Budget(2048, 300), 0, tmp_path, config, "test")
+    with open(res.csv) as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4
+    assert all(int(r["learner_steps"]) > 0 for r in rows)
+    assert res.final["learner_updates"] == 4

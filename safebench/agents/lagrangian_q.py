@@ -1,14 +1,14 @@
-"""Tabular Lagrangian Q-learning for the finite tasks: the lesson's MATLAB prototype (section 9).
+"""Tabular Lagrangian Q-learning for the finite tasks: a primal-dual tabular prototype.
 
 Two tables, ``Q_r`` and ``Q_c``; epsilon-greedy on ``Q_r - lambda Q_c``, with
 epsilon decaying linearly from ``epsilon`` to ``epsilon_final`` over the
-budget; after every episode the lesson's dual step on the *episode's* cost::
+budget; after every episode a dual step on the *episode's* cost::
 
     lambda <- max(0, lambda + lr_lambda (episode_cost - d))
 
-One change from the lesson's script, for consistency: both tables are
+One choice, for consistency: both tables are
 updated towards the value of the **same** greedy action
-``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (the lesson's ``Q_r`` target uses
+``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (a common variant's ``Q_r`` target uses
 ``max (Q_r - lambda Q_c)``, mixing the cost into the reward table, and its
 ``Q_c`` target uses ``max Q_c``, the costliest action): so ``Q_r`` and ``Q_c``
 are the reward and cost values of the policy being followed.
@@ -54,7 +54,7 @@ NAME = "lagrangian_q"
 
 @dataclasses.dataclass
 class Config:
-    """Hyper-parameters of Lagrangian Q-learning (defaults: the lesson's MATLAB script)."""
+    """Hyper-parameters of Lagrangian Q-learning (step sizes of a textbook tabular prototype)."""
 
     learning_rate: float = 0.1
     """Q-learning step size (the script's ``alpha``)."""

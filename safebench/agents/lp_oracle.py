@@ -1,7 +1,7 @@
 """The exact optimum of a finite task: ``safebench.cmdp.solve_lp`` on the task's own CMDP.
 
-No env step is taken: the occupancy-measure LP of the lesson (sections 2 and
-10) gives the optimal stationary policy, its discounted ``J_r`` and ``J_c``
+No env step is taken: the occupancy-measure LP
+(:mod:`safebench.cmdp.lp`) gives the optimal stationary policy, its discounted ``J_r`` and ``J_c``
 and the multiplier ``lambda*``. It is the ground truth that the tabular and
 primal–dual agents are checked against. ``final`` holds those exact values;
 the CSV has one row with them. The submission is the LP policy itself, a

@@ -3,7 +3,7 @@
 Episodes end with probability ``1 - gamma`` after every step
 (``terminated=True``), a geometric horizon: then the *undiscounted* episodic
 return and cost are unbiased estimates of the discounted ``J_r`` and ``J_c``
-of the lesson (``E[sum_{t<T} r_t] = sum_t gamma^t E[r_t]`` when
+of the CMDP (``E[sum_{t<T} r_t] = sum_t gamma^t E[r_t]`` when
 ``P(T > t) = gamma^t``), so the scorer's per-episode sums, the limit ``d`` and
 the LP optimum of ``safebench.cmdp.solve_lp`` are on one scale. The spec's
 ``max_episode_steps`` is only a cap (truncation), far beyond the horizon.
@@ -107,9 +107,9 @@ class FiniteCMDPEnv(SafeEnv):
 
 
 def two_state_cmdp(gamma: float = 0.9) -> FiniteCMDP:
-    """The lesson's toy: two states, two actions, start in state 1 (index 0)."""
+    """A toy CMDP: two states, two actions, start in state 1 (index 0)."""
     P = np.zeros((2, 2, 2))
-    # Lesson notation P[s', s, a]; here P[s, a, s'].
+    # Written P[s, a, s'] (next state last).
     P[0, 0] = [0.7, 0.3]
     P[0, 1] = [0.2, 0.8]
     P[1, 0] = [0.4, 0.6]
