@@ -9,7 +9,7 @@ Per iteration, the whole algorithm::
     PPO update of actor and critics on the learner's own steps
 
 The algorithms differ only in the :class:`~safebench.agents.multipliers.Multiplier`
-(none for ``ppo``; Adam dual, PID or CVaR) and, for ``safe_mixture``, a
+(none for ``ppo``; dual ascent, PID or CVaR) and, for ``safe_mixture``, a
 mixture object that picks the acting policy per episode and builds the
 scored submission: Stable-Baselines3's shape (the loop once, the variation
 in one method). The multiplier steps before the policy with the batch just

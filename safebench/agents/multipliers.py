@@ -150,7 +150,7 @@ def ru_cvar(z: np.ndarray, eta: np.ndarray, alpha: float) -> np.ndarray:
 
 
 class CVaRDual(Multiplier):
-    """``CVaR_alpha(Z_i) <= d_i`` through RU's auxiliary ``eta_i`` and an Adam dual step on the CVaR estimate.
+    """``CVaR_alpha(Z_i) <= d_i`` through RU's auxiliary ``eta_i`` and a dual step on the CVaR estimate.
 
     * **eta**: the minimiser over eta of the RU objective is the
       alpha-quantile (VaR) of Z (Rockafellar & Uryasev 2000, Theorem 1).
