@@ -60,10 +60,6 @@ class PPOConfig:
     """Initial log standard deviation of the Gaussian actor."""
     normalize_obs: bool = True
     """Standardise observations with running statistics (frozen into the exported policy)."""
-    anneal_lr: bool = False
-    """Decay the learning rate (and a dual step's ``lr_lambda``) linearly to 0 over the step budget (CleanRL's
-    ``anneal_lr``): the last iterate of a primal-dual method then settles instead of oscillating around the
-    saddle point."""
 
 
 

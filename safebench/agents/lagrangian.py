@@ -111,12 +111,6 @@ def train_loop(
     try:
         while not clock.done(batch.n):
             it = Iteration(clock)
-            if config.anneal_lr:
-                frac = max(1.0 - clock.steps / budget.steps, 0.0)
-                for group in opt.param_groups:
-                    group["lr"] = frac * config.learning_rate
-                if mult is not None:
-                    mult.step_scale = frac
             ro = collect(batch, sample, per_env, clock, config.gamma, mixture=mix)
             rms.update(ro.obs)
             if mix is not None:

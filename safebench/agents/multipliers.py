@@ -48,8 +48,6 @@ class Multiplier:
 
     names: list[str]
     lam: np.ndarray
-    step_scale: float = 1.0
-    """Factor on the dual step size, set by the loop when it anneals learning rates (1: no annealing)."""
 
     def update(self, costs: np.ndarray, lengths: np.ndarray) -> None:  # pragma: no cover - interface
         """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
@@ -90,7 +88,7 @@ class DualAscent(Multiplier):
     def step(self, measured: np.ndarray) -> np.ndarray:
         """One ascent step on ``measured - d`` (a J_c or a CVaR estimate per term); returns lambda."""
         g = np.clip(relative_violation(measured, self.limits), -1.0, 1.0)
-        self.lam = np.clip(self.lam + self.step_scale * self.lr * g, 0.0, self.lam_max)
+        self.lam = np.clip(self.lam + self.lr * g, 0.0, self.lam_max)
         return self.lam
 
     def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
@@ -194,7 +192,6 @@ class CVaRDual(Multiplier):
         self.var_window = np.quantile(z, self.alpha, axis=0, method="inverted_cdf")
         self.eta = self.var_window if self.eta is None else (1 - self.eta_ema) * self.eta + self.eta_ema * self.var_window
         self.cvar_hat = ru_cvar(z, self.eta, self.alpha)
-        self.dual.step_scale = self.step_scale
         self.dual.step(self.cvar_hat)
 
     def projected_costs(self, ro) -> np.ndarray:
