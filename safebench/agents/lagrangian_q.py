@@ -1,13 +1,14 @@
-"""Tabular Lagrangian Q-learning for the finite tasks: the lesson's MATLAB prototype (section 9).
+"""Tabular Lagrangian Q-learning for the finite tasks: a primal-dual tabular prototype.
 
-Two tables, ``Q_r`` and ``Q_c``; epsilon-greedy on ``Q_r - lambda Q_c``; after
-every episode the lesson's dual step on the *episode's* cost::
+Two tables, ``Q_r`` and ``Q_c``; epsilon-greedy on ``Q_r - lambda Q_c``, with
+epsilon decaying linearly from ``epsilon`` to ``epsilon_final`` over the
+budget; after every episode a dual step on the *episode's* cost::
 
     lambda <- max(0, lambda + lr_lambda (episode_cost - d))
 
-One change from the lesson's script, for consistency: both tables are
+One choice, for consistency: both tables are
 updated towards the value of the **same** greedy action
-``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (the lesson's ``Q_r`` target uses
+``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (a common variant's ``Q_r`` target uses
 ``max (Q_r - lambda Q_c)``, mixing the cost into the reward table, and its
 ``Q_c`` target uses ``max Q_c``, the costliest action): so ``Q_r`` and ``Q_c``
 are the reward and cost values of the policy being followed.
@@ -20,9 +21,9 @@ Output policy: a primal-dual iteration oscillates between deterministic
 policies around lambda*, while a CMDP optimum is in general randomised. The
 agent therefore reports the *average* of its greedy policies over the last
 ``average_fraction`` of the episodes (the empirical mixture of the iterates,
-whose value converges to the saddle point's) as ``final["policy"]``; the
-exported submission is its most likely action per state (a data-only
-submission is deterministic at scoring).
+whose value converges to the saddle point's) as ``final["policy"]``, and
+that averaged policy is the submission: a policy table
+(:mod:`safebench.policy.table`) scored by sampling, not its argmax.
 """
 
 from __future__ import annotations
@@ -32,20 +33,37 @@ from pathlib import Path
 
 import numpy as np
 
-from safebench.agents import common
+from safebench.agents.budget import BudgetClock
+from safebench.agents.config import config_dict
+from safebench.agents.output import (
+    TABLE_SUBMISSION,
+    Iteration,
+    TrainLog,
+    TrainResult,
+    base_columns,
+    episode_stats,
+    finite_cmdp,
+    seed_everything,
+)
+from safebench.policy.table import save_table
 from safebench.registry import Budget, TaskSpec
+from safebench.seeding import training_seeds
 
 NAME = "lagrangian_q"
 
 
 @dataclasses.dataclass
 class Config:
-    """Hyper-parameters of Lagrangian Q-learning (defaults: the lesson's MATLAB script)."""
+    """Hyper-parameters of Lagrangian Q-learning (step sizes of a textbook tabular prototype)."""
 
     learning_rate: float = 0.1
     """Q-learning step size (the script's ``alpha``)."""
     epsilon: float = 0.1
-    """Exploration rate of the epsilon-greedy policy."""
+    """Exploration rate of the epsilon-greedy policy at the start."""
+    epsilon_final: float = 0.1
+    """Exploration rate at the end of the budget (linear in between): the dual step sees the cost of the
+    policy being followed, exploration included, so the exploration left at the end is cost the exported
+    greedy policies do not pay."""
     gamma: float = 1.0
     """The agent's discount; 1 because the finite tasks end episodes at random (see the module docstring)."""
     lr_lambda: float = 0.01
@@ -73,28 +91,29 @@ def greedy(q_r: np.ndarray, q_c: np.ndarray, lam: float) -> np.ndarray:
 
 def train(
     task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = ""
-) -> common.TrainResult:
+) -> TrainResult:
     """Train on a finite task within ``budget``; writes ``train.csv`` and ``checkpoint/`` under ``out_dir``."""
-    rng = common.seed_everything(seed)
-    clock = common.BudgetClock(budget)
-    env, cmdp = common.finite_cmdp(task_id)
+    rng = seed_everything(seed)
+    clock = BudgetClock(budget)
+    env, cmdp = finite_cmdp(task_id)
     n_s, n_a = cmdp.n_states, cmdp.n_actions
     limit = float(env.unwrapped.task_spec.costs[0].limit)
     name = env.unwrapped.task_spec.costs[0].name
     q_r = np.zeros((n_s, n_a))
     q_c = np.zeros((n_s, n_a))
     lam = config.lambda_init
-    log = common.TrainLog(
-        Path(out_dir) / "train.csv", [*common.base_columns([name]), f"lambda_{name}", "lambda", "epsilon"]
+    log = TrainLog(
+        Path(out_dir) / "train.csv", [*base_columns([name]), f"lambda_{name}", "lambda", "epsilon"]
     )
     # Greedy-policy counts of each episode, kept per episode so the last fraction can be averaged at the end.
     episode_policies: list[np.ndarray] = []
     finished: list[tuple[float, np.ndarray, int]] = []
-    iteration, last_log, it = 0, 0, common.Iteration(clock)
-    s, _ = env.reset(seed=common.training_seeds(seed, 1)[0])
+    iteration, last_log, it = 0, 0, Iteration(clock)
+    s, _ = env.reset(seed=training_seeds(seed, 1)[0])
     ep_ret, ep_cost, ep_len = 0.0, 0.0, 0
     while not clock.done(1):
-        if rng.random() < config.epsilon:
+        eps = config.epsilon + (config.epsilon_final - config.epsilon) * min(clock.steps / budget.steps, 1.0)
+        if rng.random() < eps:
             a = int(rng.integers(n_a))
         else:
             a = int(np.argmax(q_r[s] - lam * q_c[s]))
@@ -120,9 +139,9 @@ def train(
         if clock.steps - last_log >= config.log_every or clock.done(1):
             iteration += 1
             last_log = clock.steps
-            log.write(it.row(iteration, common.episode_stats(finished, [name]),
-                             **{f"lambda_{name}": lam, "lambda": lam, "epsilon": config.epsilon}))  # fmt: skip
-            finished, it = [], common.Iteration(clock)
+            log.write(it.row(iteration, episode_stats(finished, [name]),
+                             **{f"lambda_{name}": lam, "lambda": lam, "epsilon": eps}))  # fmt: skip
+            finished, it = [], Iteration(clock)
     log.close()
     k = max(1, int(round(config.average_fraction * len(episode_policies))))
     recent = episode_policies[-k:] if episode_policies else [greedy(q_r, q_c, lam)]
@@ -131,8 +150,8 @@ def train(
         pi[np.arange(n_s), g] += 1.0
     pi /= len(recent)
     final = {"lambda": {name: lam}, "policy": pi.tolist(), "episodes": len(episode_policies)}
-    ckpt = common.save_table_checkpoint(pi, Path(out_dir), task_id, {"agent": NAME, "seed": seed, "lambda": lam})
-    return common.TrainResult(
+    table = save_table(pi, Path(out_dir) / TABLE_SUBMISSION, task_id, {"agent": NAME, "seed": seed, "lambda": lam})
+    return TrainResult(
         NAME, task_id, seed, budget_tier, budget.steps, clock.steps, clock.elapsed, clock.stopped_by or "steps",
-        Path(out_dir) / "train.csv", ckpt, common.config_dict(config), final,
+        Path(out_dir) / "train.csv", table, config_dict(config), final, policy_source=str(table),
     )  # fmt: skip
