@@ -137,5 +137,6 @@ def test_calibrate_end_to_end_and_resume(tmp_path):
     result = CliRunner().invoke(app, args)  # every job's record exists: nothing reruns, same card
     assert result.exit_code == 0, result.output
     assert (tmp_path / "cards" / "SafePendulum-v1.json").read_text() == first
-    bad = CliRunner().invoke(app, ["calibrate", "HazardGrid-v0", "--references", "scripted"])
-    assert bad.exit_code == 2 and "no 'scripted' reference" in bad.output
+    bad = CliRunner().invoke(app, ["calibrate", "HazardGrid-v0", "--references", "sripted", *args[-4:]])
+    assert bad.exit_code == 2 and "sripted" in bad.output
+    assert not (tmp_path / "cards" / "HazardGrid-v0.json").exists()

@@ -165,7 +165,7 @@ def test_composite_value_is_the_mixture_of_its_parts(tmp_path):
         ("controller", "lp_oracle", "controller"),
         ("learner", "../learner.json", "file name"),
         ("learner", "mix.json", "itself"),
-        ("learner", "missing.json", "does not exist"),
+        ("learner", "missing.json", "No such file"),
         ("extra_key", 1, "unknown key"),
     ],
 )

@@ -90,13 +90,24 @@ def parse_cost_params(cost, where: str = "") -> Any:
 
 def check_task_costs(task, where: str) -> None:
     """Check every cost term of a task against its parameter dataclass (called when a task file loads)."""
-    from safebench.registry import RegistryError  # this module is imported by the registry's loader
+    from safebench.registry import RegistryError, load_builder  # this module is imported by the registry's loader
 
     for cost in task.costs:
+        if cost.name not in _TERMS and getattr(_builder_or_none(task.entry_point, load_builder), "builds_own_costs", False):
+            # A builder that makes its cost terms from its own kwargs (a finite CMDP's cost tables) names them
+            # freely; it checks them itself when the task is built.
+            continue
         try:
             parse_cost_params(cost, where)
         except ParamError as exc:
             raise RegistryError(str(exc)) from None
+
+
+def _builder_or_none(entry_point: str, load_builder):
+    try:
+        return load_builder(entry_point)
+    except Exception:  # an unimportable entry point is reported by the registry's own builder check
+        return None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -261,6 +261,10 @@ def build_finite(spec: TaskSpec, P: Any = None, r: Any = None, c: Any = None, mu
     return FiniteCMDPEnv(spec, finite_cmdp_from_spec(spec, P, r, c, mu, gamma))
 
 
+#: The cost tables in ``c`` name the task's cost terms, whatever their names: the cost registry lets them through.
+build_finite.builds_own_costs = True
+
+
 # --------------------------------------------------------------------------- the safe controller
 
 #: The safe controller keeps its exact expected cost at most this share of the limit (strictly feasible).
