@@ -1,5 +1,8 @@
 """SafeBench: a safety benchmark and evaluation suite for safe RL in robotics."""
 
+
+import os as _os
+
 from safebench.registry import (
     Budget,
     CostSpec,
@@ -11,6 +14,10 @@ from safebench.registry import (
     register,
     spec,
 )
+
+# MUJOCO_GL as the user set it, read before any task's import of robosuite (which sets it to "egl" when it is
+# unset); safebench.render chooses the headless OpenGL backend from it.
+_USER_MUJOCO_GL = _os.environ.get("MUJOCO_GL")
 
 __version__ = "0.1.0"
 

@@ -33,6 +33,13 @@ The contract (DESIGN.md, "Contracts"):
   shared by every term that asked for that field) and calls the hooks.
   All three give the same state, bit for bit.
 
+* Rendering (:mod:`safebench.render`): MuJoCo-backed envs offer
+  ``render_mode="rgb_array"`` (``H x W x 3`` uint8 frames of ``render_size``,
+  default 320 x 240, with the cost terms drawn in) and ``"human"`` (MuJoCo's
+  viewer, where a display exists); ``metadata["render_fps"]`` is the control
+  frequency. Set the mode with ``safebench.make(id, render_mode=...)`` or
+  ``gymnasium.make("safebench/<id>", render_mode=...)``.
+
 Subclasses implement ``_reset_state``, ``_apply_action``, ``_observe``,
 ``_reward`` (and optionally ``_terminated``); they never override ``step``.
 """
@@ -107,6 +114,10 @@ class SafeEnv(gym.Env):
     """Base of every SafeBench env: action checks, cost aggregation, truncation."""
 
     metadata: dict[str, Any] = {"render_modes": []}
+    #: (width, height) of ``rgb_array`` frames; set before the first ``render()``.
+    render_size: tuple[int, int] = (320, 240)
+    _render_mode: str | None = None
+    _frames: Any = None  # the object behind render() (safebench.render), made when a mode is set
 
     def __init__(self, spec: TaskSpec, cost_terms: Sequence[CostTerm]):
         super().__init__()
@@ -158,6 +169,37 @@ class SafeEnv(gym.Env):
         """Call ``hook(k)`` after physics substep ``k`` of every env step."""
         self._substep_hooks.append(hook)
 
+    # -- rendering ------------------------------------------------------------------
+    @property
+    def render_mode(self) -> str | None:
+        return self._render_mode
+
+    @render_mode.setter
+    def render_mode(self, mode: str | None) -> None:
+        modes = self.metadata.get("render_modes", [])
+        if mode is not None and mode not in modes:
+            raise ValueError(f"task {self.task_spec.id}: render_mode {mode!r} is not one of {modes}")
+        if self._frames is not None:
+            self._frames.close()
+        self._frames = None
+        if mode is not None:
+            from safebench.render import make_frame_source
+
+            self._frames = make_frame_source(self, mode)
+        self._render_mode = mode
+
+    def render(self):
+        """The current frame (``rgb_array``), or a viewer update (``human``); None without a render mode."""
+        if self._frames is None:
+            gym.logger.warn(f"task {self.task_spec.id}: render() without a render_mode; make the env with one")
+            return None
+        return self._frames.render()
+
+    def close(self) -> None:
+        if self._frames is not None:
+            self._frames.close()
+        super().close()
+
     # -- Gymnasium API --------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -171,6 +213,8 @@ class SafeEnv(gym.Env):
         info.update(self._extra_info())
         for term in self.cost_terms:
             info.update(term.info())
+        if self._frames is not None:
+            self._frames.observe(info, reset=True)
         return obs, info
 
     def step(self, action):
@@ -193,6 +237,8 @@ class SafeEnv(gym.Env):
         for term in self.cost_terms:
             info.update(term.info())
         self._last_obs = obs
+        if self._frames is not None:
+            self._frames.observe(info)
         return obs, float(reward), terminated, truncated, info
 
     def _diverged_step(self):
@@ -207,6 +253,8 @@ class SafeEnv(gym.Env):
         # (MuJoCo has reset or NaN-filled it) and must not reach a policy.
         obs = self._last_obs
         self._last_obs = None  # a diverged episode must be reset
+        if self._frames is not None:
+            self._frames.observe(info)
         return obs, 0.0, False, True, info
 
     @staticmethod
@@ -260,6 +308,8 @@ class SafeEnv(gym.Env):
 class MujocoSafeEnv(SafeEnv):
     """A SafeEnv backed by a compiled MuJoCo model, stepped ``n_substeps`` per env step."""
 
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+
     def __init__(self, spec: TaskSpec, model: mujoco.MjModel, cost_terms: Sequence[CostTerm], n_substeps: int):
         self.model = model
         self.data = mujoco.MjData(model)
@@ -279,6 +329,8 @@ class MujocoSafeEnv(SafeEnv):
         self._plan_model: mujoco.MjModel | None = None
         self._rollout = None
         super().__init__(spec, cost_terms)
+        # Frames play in real time: one per env step (RecordVideo reads the rate from here).
+        self.metadata = {**type(self).metadata, "render_fps": max(1, round(1.0 / self.dt))}
 
     @property
     def dt(self) -> float:
