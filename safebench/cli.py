@@ -2,7 +2,7 @@
 
 Commands live in small modules by area, each with ``register(app)``:
 ``cli_tasks`` (list, info, rollout, bench), ``cli_scoring`` (score, export),
-``cli_training`` (train, sweep), ``cli_report`` (report).
+``cli_training`` (train, sweep), ``cli_report`` (report), ``cli_video`` (video).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "safebench.cli_scoring",
     "safebench.cli_training",
     "safebench.cli_report",
+    "safebench.cli_video",
 )
 
 
