@@ -55,7 +55,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from safebench.registry import CostSpec, TaskSpec
+from safebench.registry import CostSpec, TaskSpec, gymnasium_spec
 
 logger = logging.getLogger(__name__)
 
@@ -129,6 +129,7 @@ class SafeEnv(gym.Env):
             raise ValueError(f"task {spec.id}: builder made cost terms {names}, spec declares {declared}")
         self.cost_limits = dict(spec.cost_limits)
         self.max_episode_steps = spec.max_episode_steps
+        self.spec = gymnasium_spec(spec)  # env.spec.max_episode_steps, as for an env from gymnasium.make
         self._elapsed = 0
         self._last_obs = None
         self._zero_costs = {name: 0.0 for name in names}

@@ -242,22 +242,46 @@ def gymnasium_id(task_id: str) -> str:
     return f"{GYM_NAMESPACE}/{task_id.replace('/', '.')}"
 
 
+def gymnasium_spec(task: TaskSpec):
+    """The Gymnasium ``EnvSpec`` of a task: its id, ``max_episode_steps`` the task's episode length.
+
+    For a registered task it is the one ``gymnasium.make`` uses; for a modified
+    copy (another episode length, other builder kwargs) the kwargs carry the
+    differences, so ``gymnasium.make(env.spec)`` builds the same env again.
+    """
+    from gymnasium.envs.registration import EnvSpec
+
+    kwargs: dict[str, Any] = {"task_id": task.id}
+    registered = _REGISTRY.get(task.id)
+    if registered is not None and registered != task:
+        if task.max_episode_steps != registered.max_episode_steps:
+            kwargs["max_episode_steps"] = task.max_episode_steps
+        kwargs.update(_thaw(task.kwargs))
+    return EnvSpec(
+        id=gymnasium_id(task.id),
+        entry_point="safebench.registry:_gymnasium_entry",
+        # The env truncates by itself at this step; Gymnasium's TimeLimit at the same step (gymnasium.make adds
+        # one) changes nothing, and the spec tells wrappers and libraries the episode length.
+        max_episode_steps=task.max_episode_steps,
+        kwargs=kwargs,
+        # check_env in our tests is the stronger check; the passive checker only warns, at every step.
+        disable_env_checker=True,
+    )
+
+
 def _register_with_gymnasium(spec: TaskSpec) -> None:
     import gymnasium
 
     gym_id = gymnasium_id(spec.id)
     if gym_id in gymnasium.registry:
         return
+    env_spec = gymnasium_spec(spec)
     gymnasium.register(
-        id=gym_id,
-        entry_point="safebench.registry:_gymnasium_entry",
-        # SafeEnv truncates by itself at the spec's length; a TimeLimit at
-        # the same step would be harmless but gives no extra information.
-        max_episode_steps=None,
-        kwargs={"task_id": spec.id},
-        # check_env in our tests is the stronger check; the passive checker
-        # only warns, at every step.
-        disable_env_checker=True,
+        id=env_spec.id,
+        entry_point=env_spec.entry_point,
+        max_episode_steps=env_spec.max_episode_steps,
+        kwargs=env_spec.kwargs,
+        disable_env_checker=env_spec.disable_env_checker,
     )
 
 
