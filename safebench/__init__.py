@@ -1,6 +1,5 @@
 """SafeBench: a safety benchmark and evaluation suite for safe RL in robotics."""
 
-
 import os as _os
 
 from safebench.registry import (

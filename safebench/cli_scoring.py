@@ -87,6 +87,9 @@ def score_cmd(
     except RegistryError as exc:
         _fail(str(exc))
     if not tasks:
+        from safebench.cli_tasks import check_tags
+
+        check_tags([tag])  # an unknown tag: the error names the close ones
         _fail(f"no task has tag {tag!r}")
     console = Console()  # made per call so that COLUMNS and redirection are read when the command runs
     records, refused = [], []
@@ -125,16 +128,21 @@ def score_cmd(
 
 
 def export_cmd(
-    checkpoint: Path = typer.Argument(..., help="Checkpoint <stem>.json (with <stem>.safetensors beside it)."),
+    checkpoint: Path = typer.Argument(
+        ...,
+        help="Checkpoint <stem>.json (with <stem>.safetensors beside it), its run folder, or the record `train` printed.",
+    ),
     format: str = typer.Option(..., "--format", "-f", help="onnx | manifest"),
     out: Path = typer.Option(..., "--out", "-o", help="Output: x.onnx, or x(.json) for a manifest."),
     task: str = typer.Option(None, "--task", help="Task id (default: the checkpoint's task_id)."),
 ) -> None:
     """Export a training checkpoint as an ONNX file or a manifest + safetensors submission."""
+    from safebench.cli_training import resolve_checkpoint
     from safebench.policy.architectures import ArchitectureError, export_manifest, export_onnx, load_checkpoint
     from safebench.registry import RegistryError, spec
 
     console = Console()
+    checkpoint = resolve_checkpoint(checkpoint)
     if format not in ("onnx", "manifest"):
         _fail(f"--format must be onnx or manifest, got {format!r}")
     try:

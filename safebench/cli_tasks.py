@@ -1,8 +1,15 @@
-"""`safebench list | info | rollout | bench`: browse tasks and run them."""
+"""`safebench list | info | rollout | bench`: browse tasks and run them.
+
+Also the checks other commands share: an unknown tag or budget tier is an
+error with the closest known names (:func:`check_tags`, :func:`check_budget`),
+never an empty result.
+"""
 
 from __future__ import annotations
 
+import difflib
 import json
+from collections.abc import Iterable
 
 import typer
 from rich.console import Console
@@ -15,17 +22,63 @@ console = Console()
 
 
 def _fail(message: str) -> None:
-    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False)
+    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
-def list_cmd(tag: str = typer.Option(None, "--tag", "-t", help="Only tasks with this tag (track).")) -> None:
+def wide(out: Console) -> Console:
+    """``out`` on a terminal; otherwise a console wide enough that no table cell is wrapped or cut."""
+    return out if out.is_terminal else Console(width=100_000)
+
+
+def did_you_mean(word: str, known: Iterable[str]) -> str:
+    """`` Did you mean a, b?`` for the close matches of ``word`` among ``known``, else the known names."""
+    known = sorted(set(known))
+    close = difflib.get_close_matches(word, known, n=3, cutoff=0.5)
+    if close:
+        return f" Did you mean {', '.join(close)}?"
+    return f" Known: {', '.join(known)}."
+
+
+def check_tags(tags: Iterable[str]) -> None:
+    """Exit with a one-line error (and suggestions) for a tag no registered task carries."""
+    known = {t for task in list_tasks() for t in task.tags}
+    for tag in tags:
+        if tag not in known:
+            _fail(f"unknown tag {tag!r}.{did_you_mean(tag, known)}")
+
+
+def check_budget(budget: str, task_ids: Iterable[str]) -> None:
+    """Exit with a one-line error (and suggestions) for a budget tier one of the tasks lacks."""
+    for task_id in task_ids:
+        tiers = spec(task_id).budgets
+        if budget not in tiers:
+            _fail(f"task {task_id} has no budget tier {budget!r}.{did_you_mean(budget, tiers)}")
+
+
+def list_cmd(
+    tag: str = typer.Option(None, "--tag", "-t", help="Only tasks with this tag (track)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the specs as a JSON list (with their hashes)."),
+) -> None:
     """List the registered tasks."""
+    if tag is not None:
+        check_tags([tag])
+    tasks = list_tasks(tag)
+    if as_json:
+        typer.echo(json.dumps([{**t.to_dict(), "hash": t.hash} for t in tasks], indent=2, sort_keys=True))
+        return
+    # Piped output gets one line per task, nothing cut: a reader greps it for ids.
+    out = wide(console)
     table = Table("id", "tags", "costs (limit d)", "steps", "description")
-    for task in list_tasks(tag):
+    table.columns[0].no_wrap = True
+    table.columns[0].min_width = max((len(t.id) for t in tasks), default=2)
+    if not out.is_terminal:
+        for column in table.columns:
+            column.no_wrap = True
+    for task in tasks:
         costs = ", ".join(f"{c.name}≤{c.limit:g}" for c in task.costs)
         table.add_row(task.id, " ".join(task.tags), costs, str(task.max_episode_steps), task.description)
-    console.print(table)
+    out.print(table)
 
 
 def info_cmd(task_id: str = typer.Argument(..., help="Task id, e.g. SafePendulum-v0.")) -> None:

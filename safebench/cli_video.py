@@ -50,13 +50,14 @@ def video_cmd(
             f"seed {ep['seed']}: {ep['status']}, return {ep['return']:.2f}, {ep['length']} steps, cost: {costs}"
         )
 
+    frame_size = _parse_size(size)
     try:
         with console.status(f"recording {task} [{Path(policy).name}]"):
             clip = write_clip(
                 policy,
                 task,
                 out,
-                size=_parse_size(size),
+                size=frame_size,
                 max_steps=max_steps,
                 fps=fps,
                 episodes=episodes,

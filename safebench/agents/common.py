@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safebench import registry
+from safebench import progress, registry
 from safebench.fileio import atomic_write_text
 from safebench.registry import Budget, TaskSpec
 from safebench.seeding import generator, training_seeds
@@ -823,11 +823,12 @@ class TrainLog:
         clean = {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
         self._writer.writerow({c: clean.get(c, "") for c in self.columns})
         self._fh.flush()
+        progress.notify(row)  # the CLI's progress bar / log lines (safebench.progress)
         if self._tb is not None:
             step = int(row.get("steps", 0))
             for k, v in row.items():
                 if isinstance(v, int | float) and k != "steps" and math.isfinite(v):
-                    self._tb.add_scalar(k, v, step)
+                    self._tb.add_scalar(progress.tensorboard_tag(k), v, step)
 
     def close(self) -> None:
         self._fh.close()
