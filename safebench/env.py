@@ -179,7 +179,8 @@ class SafeEnv(gym.Env):
     def render_mode(self, mode: str | None) -> None:
         modes = self.metadata.get("render_modes", [])
         if mode is not None and mode not in modes:
-            raise ValueError(f"task {self.task_spec.id}: render_mode {mode!r} is not one of {modes}")
+            why = " (a window needs a display, and DISPLAY is not set)" if mode == "human" and modes else ""
+            raise ValueError(f"task {self.task_spec.id}: render_mode {mode!r} is not one of {modes}{why}")
         if self._frames is not None:
             self._frames.close()
         self._frames = None
@@ -330,8 +331,15 @@ class MujocoSafeEnv(SafeEnv):
         self._plan_model: mujoco.MjModel | None = None
         self._rollout = None
         super().__init__(spec, cost_terms)
-        # Frames play in real time: one per env step (RecordVideo reads the rate from here).
-        self.metadata = {**type(self).metadata, "render_fps": max(1, round(1.0 / self.dt))}
+        from safebench.render import has_display
+
+        # Frames play in real time: one per env step (RecordVideo reads the rate from here). "human" is
+        # offered only where a window can open, so Gymnasium's check_env tries only the modes that work.
+        self.metadata = {
+            **type(self).metadata,
+            "render_modes": ["rgb_array", "human"] if has_display() else ["rgb_array"],
+            "render_fps": max(1, round(1.0 / self.dt)),
+        }
 
     @property
     def dt(self) -> float:

@@ -41,7 +41,7 @@ def test_every_mujoco_task_renders(task_id):
 
 def test_pendulum_default_frame_and_metadata():
     env = safebench.make(PENDULUM, render_mode="rgb_array")
-    assert env.metadata["render_modes"] == ["rgb_array", "human"]
+    assert env.metadata["render_modes"][0] == "rgb_array"
     assert env.metadata["render_fps"] == round(1 / env.dt)
     env.reset(seed=0)
     frame = env.render()
@@ -75,8 +75,16 @@ def test_human_mode_without_display_is_a_clear_error(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr("sys.platform", "linux")
-    with pytest.raises(RuntimeError, match="needs a display"):
+    with pytest.raises(ValueError, match="needs a display"):
         safebench.make(PENDULUM, render_mode="human")
+    with pytest.raises(RuntimeError, match="needs a display"):  # the viewer itself refuses too
+        render.HumanViewer(safebench.make(PENDULUM))
+
+
+def test_check_env_with_its_render_checks():
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(safebench.make(PENDULUM).unwrapped)  # tries every declared render mode through env.spec
 
 
 def test_headless_backend_is_osmesa_unless_the_user_chose(monkeypatch):
