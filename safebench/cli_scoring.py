@@ -91,7 +91,10 @@ def score_cmd(
 
         check_tags([tag])  # an unknown tag: the error names the close ones
         _fail(f"no task has tag {tag!r}")
-    console = Console()  # made per call so that COLUMNS and redirection are read when the command runs
+    from safebench.cli_tasks import wide
+
+    # Made per call so that COLUMNS and redirection are read when the command runs; piped, nothing is cut.
+    console = wide(Console())
     records, refused = [], []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True) as progress:

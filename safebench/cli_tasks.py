@@ -148,7 +148,7 @@ def bench_cmd(
             f"{row['overhead_us']:.1f}",
             f"{row['reset_ms']:.2f}",
         )
-    console.print(table)
+    wide(console).print(table)
 
 
 def register(app: typer.Typer) -> None:
