@@ -230,7 +230,7 @@ def train_cmd(
     if res.status == "failed":
         _fail(res.error or "job failed", code=1)
     if res.status == "skipped":
-        console.print("finished before: not run again (--force runs it again)", highlight=False)
+        console.print("finished before: not run again (--force runs it again)", highlight=False, markup=False)
     run_dir = out / RUNS / job_id
     for label, path in (
         ("record", out / "records" / f"{res.record}.json"),
@@ -238,7 +238,7 @@ def train_cmd(
         ("checkpoint", run_dir / "checkpoint" / "policy.json"),
     ):
         if path.exists():
-            console.print(f"{label + ':':<12}{path}", highlight=False, soft_wrap=True)
+            console.print(f"{label + ':':<12}{path}", highlight=False, soft_wrap=True, markup=False)
 
 
 def sweep_cmd(

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 
 def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
+    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -52,7 +53,7 @@ def video_cmd(
 
     frame_size = _parse_size(size)
     try:
-        with console.status(f"recording {task} [{Path(policy).name}]"):
+        with console.status(escape(f"recording {task} [{Path(policy).name}]")):
             clip = write_clip(
                 policy,
                 task,
@@ -71,8 +72,8 @@ def video_cmd(
     except (VideoError, RegistryError, ValueError, RuntimeError) as exc:
         _fail(str(exc))
     for row in rows:
-        console.print(row, highlight=False, soft_wrap=True)
-    console.print(f"wrote {clip.path} ({clip.nbytes / 1024:.0f} kB)", highlight=False, soft_wrap=True)
+        console.print(row, highlight=False, soft_wrap=True, markup=False)
+    console.print(f"wrote {clip.path} ({clip.nbytes / 1024:.0f} kB)", highlight=False, soft_wrap=True, markup=False)
 
 
 def register(app: typer.Typer) -> None:
