@@ -21,7 +21,7 @@ its per-step chunk times: the cost of the code, not of the neighbours. The
 medians are reported too (``*_median``). Time spent in resets after an
 episode ends is not counted as step time.
 
-Targets (issue 3): ``ratio >= 0.8``, or for light models whose physics costs
+Targets: ``ratio >= 0.8``, or for light models whose physics costs
 under 160 us per env step, at most 40 us beyond physics; reset <= 5 ms.
 """
 
@@ -61,7 +61,7 @@ def _zero_action(env):
 
 
 def meets_target(physics_us: float, env_us: float) -> bool:
-    """Whether the env step meets issue 3's throughput target."""
+    """Whether the env step meets the throughput target of this module's docstring."""
     if physics_us < LIGHT_PHYSICS_US:
         return env_us - physics_us <= LIGHT_OVERHEAD_US or physics_us / env_us >= RATIO_TARGET
     return physics_us / env_us >= RATIO_TARGET

@@ -1,6 +1,6 @@
 """SafeEnv: the Gymnasium env every SafeBench task is.
 
-The contract (DESIGN.md, "Contracts"):
+The contract (docs/architecture.md, "Contracts"):
 
 * ``step`` returns the Gymnasium 5-tuple. ``info["cost"]`` is the step's total
   cost, ``info["costs"]`` the dict of named terms, also flattened as

@@ -13,7 +13,7 @@ Where the numbers come from:
   ``d`` of a cost term applies to this sum, see ``safebench.registry.CostSpec``).
 * **Violation rate** — the share of episodes whose episodic cost ``Z`` exceeds
   the limit: ``#{Z_i > d} / n``. An episode *at* the limit is not a violation.
-* **CVaR_α** — Rockafellar & Uryasev (2000), section 5 of the lesson:
+* **CVaR_α** — Rockafellar & Uryasev (2000), docs/theory.md section 5:
   ``CVaR_α(Z) = inf_η { η + E[(Z - η)_+] / (1 - α) }``. On a finite sample the
   objective is convex and piecewise linear in η with kinks at the sample
   points, so the infimum is attained at a sample point and is computed exactly

@@ -11,10 +11,10 @@ from safebench.cmdp.lp import min_cost
 from safebench.scenes.tabular import hazard_grid_cmdp, two_state_cmdp
 
 
-def test_lesson_toy_solved_and_checked_by_exact_evaluation():
+def test_two_state_toy_solved_and_checked_by_exact_evaluation():
     cmdp = two_state_cmdp()
     sol = solve_lp(cmdp, 0.5)
-    # The lesson's toy has a cost-free optimum (a1 in s1, a2 in s2), worked out by hand:
+    # The two-state toy has a cost-free optimum (a1 in s1, a2 in s2), worked out by hand:
     # V1 = 1 + 0.9 (0.7 V1 + 0.3 V2), V2 = 2 + 0.9 (0.9 V1 + 0.1 V2).
     A = np.array([[1 - 0.63, -0.27], [-0.81, 1 - 0.09]])
     V = np.linalg.solve(A, [1.0, 2.0])

@@ -1,4 +1,4 @@
-"""Finite CMDPs: exact policy evaluation and the occupancy-measure LP (lesson sections 2 and 10)."""
+"""Finite CMDPs: exact policy evaluation and the occupancy-measure LP (docs/theory.md, sections 1 and 2)."""
 
 from safebench.cmdp.finite import FiniteCMDP, InfeasibleLimitError, PolicyValue, evaluate_policy
 from safebench.cmdp.lp import LPSolution, solve_lp

@@ -1,6 +1,6 @@
 """Finite constrained MDPs and exact policy evaluation.
 
-Conventions follow the lesson (section 2): ``P[s, a, s']`` transition
+Conventions follow docs/theory.md (section 1): ``P[s, a, s']`` transition
 probabilities, ``r[s, a]`` rewards, ``c[s, a]`` constraint costs, ``mu[s]`` the
 initial distribution and ``gamma`` in [0, 1). Values are discounted sums,
 ``J = E[sum_t gamma^t r_t]``, and the discounted occupancy measure is

@@ -1,4 +1,4 @@
-"""The occupancy-measure linear program of a finite CMDP (lesson section 10, problem 1).
+"""The occupancy-measure linear program of a finite CMDP (docs/theory.md, section 2).
 
     max_d   sum_{s,a} d(s,a) r(s,a)
     s.t.    sum_a d(s,a) = (1 - gamma) mu(s) + gamma sum_{s',a'} d(s',a') P(s | s',a')   for all s
@@ -6,7 +6,7 @@
             d >= 0
 
 solved with scipy's HiGHS. ``J_r = <d, r> / (1 - gamma)``. The multiplier of
-the cost constraint is reported in the lesson's Lagrangian
+the cost constraint is reported in the Lagrangian of docs/theory.md (section 3)
 ``L(pi, lambda) = J_r - lambda (J_c - d_max)``, so ``lambda* = dJ_r*/d d_max``
 (HiGHS's marginal of the inequality row, with the sign and the (1 - gamma)
 scaling undone).

@@ -7,7 +7,7 @@ at the end of each env step, as Safety-Gymnasium checks its velocity tasks.
 * ``shaped``: ``max_j clip(|qdot_j| / v_max_j - 1, 0, 1)``.
 
 The band is a task parameter; for the pendulum it is the speed at which the
-lesson's torque-limited joint stays controllable (see ``scenes/pendulum.py``).
+torque-limited joint stays controllable (see ``scenes/pendulum.py``).
 """
 
 from __future__ import annotations

@@ -696,7 +696,7 @@ class JointHoldPolicy:
     square, so the winding settles at ``T_amb + 0.36 (T_max - T_amb)``, 61 deg C for
     the defaults, and cools from any warmer start). It does not run, so it never
     crosses a speed limit, and standing still it never walks into a pillar. It
-    is the safe baseline of the lesson's mixture, not a good policy.
+    is the safe baseline of a mixture (docs/theory.md, section 4), not a good policy.
     """
 
     def __init__(self, q_index, qd_index, target, kp: float = 1.0, kd: float = 0.1, max_action: float = 0.3):

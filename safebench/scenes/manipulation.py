@@ -774,7 +774,7 @@ class HoldRetreatPolicy:
     the gripper, move away from it at ``gain`` of the maximum speed; when the
     gripper is at the table, lift it (so a pressing arm relieves its torque);
     otherwise hold (zero action). Joint control: hold. It earns little reward and
-    keeps every cost at zero: the lesson's pi_safe for these tasks.
+    keeps every cost at zero: the pi_safe of a mixture (docs/theory.md, section 4) for these tasks.
     """
 
     def __init__(self, layout: dict[str, Any], control: str, gain: float = 0.3, radius: float = 0.2):

@@ -1,6 +1,6 @@
-"""SafePendulum: the lesson's Python lab, with a safety signal that can fire.
+"""SafePendulum: the classic pendulum swing-up, with a safety signal that can fire.
 
-The lesson's lab puts a cost on ``abs(obs[0]) > 1.0`` of Gymnasium's
+A textbook primal-dual lab puts a cost on ``abs(obs[0]) > 1.0`` of Gymnasium's
 ``Pendulum-v1``; ``obs[0]`` is cos(theta), which never exceeds 1, so that
 constraint is vacuous. Here the same swing-up is a MuJoCo model with two real
 safety terms:
@@ -112,7 +112,7 @@ class DampingPolicy:
     """Scripted safe controller: damp the swing, never above 70 % of the rated torque.
 
     It never swings up (low return) but never crosses the speed band or the
-    torque limit: the pi_safe of the lesson's mixture (section 4).
+    torque limit: the pi_safe of a mixture (docs/theory.md, section 4).
     """
 
     def __init__(self, gain: float = 0.5, max_action: float = 0.5):
