@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from safebench import registry
+from safebench import progress, registry
 from safebench.agents.budget import BudgetClock
 from safebench.agents.config import AgentConfigError, config_dict
 from safebench.agents.networks import ActorCritic
@@ -44,11 +44,12 @@ class TrainLog:
         clean = {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
         self._writer.writerow({c: clean.get(c, "") for c in self.columns})
         self._fh.flush()
+        progress.notify(row)  # the CLI's progress bar / log lines (safebench.progress)
         if self._tb is not None:
             step = int(row.get("steps", 0))
             for k, v in row.items():
                 if isinstance(v, int | float) and k != "steps" and math.isfinite(v):
-                    self._tb.add_scalar(k, v, step)
+                    self._tb.add_scalar(progress.tensorboard_tag(k), v, step)
 
     def close(self) -> None:
         self._fh.close()
