@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +14,8 @@ import pytest
 
 from safebench.server import start_server
 
-pytestmark = pytest.mark.slow
+# The first test to use the module's one build pays for it (minutes on two cores), above pytest's global timeout.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 SOURCE = Path(__file__).resolve().parents[1] / "clients" / "cpp"
 TOOLS = ("cmake", "pkg-config", "protoc", "grpc_cpp_plugin", "g++")
@@ -93,3 +95,58 @@ def test_a_refused_request_reaches_the_client_as_a_clear_error(client_binary, se
     )
     assert result.returncode == 1
     assert "not served" in result.stderr and "SafePendulum-v0" in result.stderr
+
+
+def test_a_server_killed_mid_run_ends_the_client_with_a_clear_error(client_binary):
+    # The server must be its own process to die like a crashed one (SIGKILL: no stream is ended cleanly).
+    server = subprocess.Popen(
+        [sys.executable, "-m", "safebench.cli", "serve", "--task", "SafePendulum-v0", "--port", "0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    client = None
+    try:
+        line = server.stderr.readline()
+        address = line.split(" on ")[1].split()[0]
+        client = subprocess.Popen(
+            [str(client_binary), "--server", address, "--episodes", "1000"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert json.loads(client.stdout.readline())["episode"] == 1  # mid-run: an episode is done
+        server.kill()
+        server.wait(timeout=30)
+        _, stderr = client.communicate(timeout=60)
+        # Exit 1 with the client's own message, not an abort (SIGABRT, -6) from gRPC's API-misuse check.
+        assert client.returncode == 1, stderr
+        assert "lost the connection to the server at " + address in stderr, stderr
+        assert "API misuse" not in stderr
+    finally:
+        for proc in (client, server):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+def test_no_server_is_reported_as_a_connection_failure(client_binary):
+    with socket.socket() as probe:  # a port that nothing listens on once the probe closes
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    result = subprocess.run(
+        [str(client_binary), "--server", f"127.0.0.1:{port}", "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 1
+    assert f"cannot connect to the server at 127.0.0.1:{port}" in result.stderr, result.stderr
+    assert "refused a request" not in result.stderr
+
+
+@pytest.mark.parametrize("seed", ["-1", "abc", "1.5", "1e30", "9223372036854775808", "99999999999999999999999"])
+def test_a_bad_seed_is_refused_before_connecting(client_binary, seed):
+    result = subprocess.run(
+        [str(client_binary), "--server", "127.0.0.1:1", "--seed", seed], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 2 and "--seed" in result.stderr and seed in result.stderr, result.stderr

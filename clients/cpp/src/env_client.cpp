@@ -68,6 +68,9 @@ EnvClient::EnvClient(const std::string& address, const std::string& task, std::u
 }
 
 EnvClient::~EnvClient() {
+  // After a lost stream Finish has already been called: gRPC allows no further operation on it (a second
+  // Finish aborts the process), and the server has closed the stream's worlds itself.
+  if (finished_) return;
   try {
     if (joined_) {
       rpc::EnvironmentRequest leave;
@@ -77,18 +80,21 @@ EnvClient::~EnvClient() {
       destroy.mutable_destroy_world()->set_world_name(world_);
       call(destroy);
     }
-    stream_->WritesDone();
-    stream_->Finish();
   } catch (const std::exception&) {
     // The server closes the stream's worlds when the stream ends; nothing more to do here.
   }
+  if (finished_) return;  // the leave or destroy above found the stream gone
+  stream_->WritesDone();
+  stream_->Finish();
 }
 
 rpc::EnvironmentResponse EnvClient::call(const rpc::EnvironmentRequest& request) {
   rpc::EnvironmentResponse response;
   if (!stream_->Write(request) || !stream_->Read(&response)) {
-    grpc::Status status = stream_->Finish();
-    throw RpcError(status.error_code(), "stream ended: " + status.error_message());
+    // The stream is gone (server stopped or unreachable): Finish reports why, and must be its last call.
+    finished_ = true;
+    const grpc::Status status = stream_->Finish();
+    throw StreamLost(status.error_code(), status.error_message());
   }
   if (response.has_error()) throw RpcError(response.error().code(), response.error().message());
   return response;

@@ -31,6 +31,19 @@ class RpcError : public std::runtime_error {
   int code_;
 };
 
+// The stream itself ended: the server is unreachable (UNAVAILABLE), stopped, or cancelled the stream.
+class StreamLost : public std::runtime_error {
+ public:
+  StreamLost(int code, const std::string& message)
+      : std::runtime_error("gRPC status " + std::to_string(code) + ": " + message), code_(code) {}
+  int code() const { return code_; }
+  // The server could not be reached (or went away): UNAVAILABLE is gRPC's code for a failed connection.
+  bool unavailable() const { return code_ == static_cast<int>(grpc::StatusCode::UNAVAILABLE); }
+
+ private:
+  int code_;
+};
+
 struct StepResult {
   bool episode_over = false;  // the server reported TERMINATED or INTERRUPTED
   bool terminated = false;    // the task ended the episode (no bootstrap from the last observation)
@@ -50,8 +63,6 @@ class EnvClient {
 
   int observation_size() const { return observation_size_; }
   int action_size() const { return action_size_; }
-  const Eigen::VectorXd& action_low() const { return action_low_; }
-  const Eigen::VectorXd& action_high() const { return action_high_; }
 
   // The first step of an episode: the server resets the env and returns its first observation.
   StepResult begin_episode();
@@ -69,6 +80,7 @@ class EnvClient {
       stream_;
   std::string world_;
   bool joined_ = false;
+  bool finished_ = false;  // Finish has been called: the stream allows no further operation
   std::uint64_t action_uid_ = 0;
   dm_env_rpc::v1::DataType action_dtype_ = dm_env_rpc::v1::DataType::INVALID_DATA_TYPE;
   int action_size_ = 0;

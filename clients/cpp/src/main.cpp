@@ -6,11 +6,12 @@
 //   {"episode":1,"steps":200,"return":-1234.5,"cost":12,"lambda_before":0,"lambda":0.02,
 //    "costs":{"cost_speed":4,"cost_torque":8}}
 // "lambda" is the multiplier after the episode's update. Errors go to stderr, with exit status 1 for a
-// refused request or a lost server and 2 for bad arguments.
+// refused request, an unreachable server or one lost mid-run, and 2 for bad arguments.
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
+#include <limits>
 #include <map>
 #include <sstream>
 #include <string>
@@ -43,6 +44,20 @@ double number(const std::string& flag, const std::string& text) {
   return value;
 }
 
+// A whole number in [0, max]: std::stoull alone would wrap "-1" and accept "12abc" or " 7".
+std::uint64_t whole(const std::string& flag, const std::string& text, std::uint64_t max) {
+  const bool digits = !text.empty() && text.find_first_not_of("0123456789") == std::string::npos;
+  std::uint64_t value = 0;
+  try {
+    if (digits) value = std::stoull(text);
+  } catch (const std::out_of_range&) {
+    usage(flag + " must be at most " + std::to_string(max) + ", got '" + text + "'");
+  }
+  if (!digits) usage(flag + " needs a whole number >= 0, got '" + text + "'");
+  if (value > max) usage(flag + " must be at most " + std::to_string(max) + ", got '" + text + "'");
+  return value;
+}
+
 Args parse(int argc, char** argv) {
   Args args;
   for (int i = 1; i < argc; ++i) {
@@ -51,8 +66,9 @@ Args parse(int argc, char** argv) {
     const std::string value = argv[++i];
     if (flag == "--server") args.server = value;
     else if (flag == "--task") args.task = value;
-    else if (flag == "--seed") args.seed = static_cast<std::uint64_t>(number(flag, value));
-    else if (flag == "--episodes") args.episodes = static_cast<int>(number(flag, value));
+    // The seed travels as an int64 setting, so it must fit one.
+    else if (flag == "--seed") args.seed = whole(flag, value, std::numeric_limits<std::int64_t>::max());
+    else if (flag == "--episodes") args.episodes = static_cast<int>(whole(flag, value, std::numeric_limits<int>::max()));
     else if (flag == "--cost-limit") args.config.cost_limit = number(flag, value);
     else if (flag == "--lambda-lr") args.config.lambda_lr = number(flag, value);
     else if (flag == "--lambda-init") args.config.lambda_init = number(flag, value);
@@ -77,8 +93,10 @@ std::string json_number(double x) {
 
 int main(int argc, char** argv) {
   const Args args = parse(argc, argv);
+  bool connected = false;  // the world was created: a later lost stream is a server gone mid-run
   try {
     safebench::EnvClient env(args.server, args.task, args.seed);
+    connected = true;
     safebench::SafeActorCritic agent(env.observation_size(), env.action_size(), args.config, args.seed);
     for (int episode = 1; episode <= args.episodes; ++episode) {
       safebench::StepResult now = env.begin_episode();
@@ -108,6 +126,12 @@ int main(int argc, char** argv) {
       }
       std::cout << "}}" << std::endl;
     }
+  } catch (const safebench::StreamLost& e) {
+    if (!connected && e.unavailable())
+      std::cerr << "error: cannot connect to the server at " << args.server << " (" << e.what() << ")\n";
+    else
+      std::cerr << "error: lost the connection to the server at " << args.server << " (" << e.what() << ")\n";
+    return 1;
   } catch (const safebench::RpcError& e) {
     std::cerr << "error: the server refused a request (" << e.what() << ")\n";
     return 1;
