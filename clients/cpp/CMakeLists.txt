@@ -28,10 +28,19 @@ set(GENERATED_SOURCES
     ${GEN}/dm_env_rpc/v1/dm_env_rpc.pb.cc ${GEN}/dm_env_rpc/v1/dm_env_rpc.grpc.pb.cc
     ${GEN}/google/rpc/status.pb.cc)
 
+# The descriptor is rebuilt when the installed protocol modules change (a dm-env-rpc upgrade), not only
+# when the script does.
+execute_process(
+  COMMAND ${Python3_EXECUTABLE} -c
+          "import dm_env_rpc.v1.dm_env_rpc_pb2 as a, google.rpc.status_pb2 as b; print(a.__file__ + ';' + b.__file__)"
+  OUTPUT_VARIABLE PROTOCOL_PB2_FILES OUTPUT_STRIP_TRAILING_WHITESPACE RESULT_VARIABLE PB2_RESULT)
+if(NOT PB2_RESULT EQUAL 0)
+  message(FATAL_ERROR "${Python3_EXECUTABLE} cannot import dm_env_rpc: install the dm-env-rpc package for it")
+endif()
 add_custom_command(
   OUTPUT ${DESCRIPTOR_SET}
   COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/gen_descriptor.py ${DESCRIPTOR_SET}
-  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/gen_descriptor.py
+  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/gen_descriptor.py ${PROTOCOL_PB2_FILES}
   COMMENT "dm_env_rpc FileDescriptorSet from the installed Python package")
 # google/protobuf/any.proto is compiled into libprotobuf; the other two files are generated here.
 add_custom_command(
