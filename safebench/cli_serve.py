@@ -8,19 +8,40 @@ import typer
 from rich.console import Console
 
 from safebench.registry import RegistryError
+from safebench.server.runner import (
+    DEFAULT_HOST,
+    DEFAULT_IDLE_TIMEOUT,
+    DEFAULT_MAX_CLIENTS,
+    DEFAULT_MAX_WORLDS,
+    DEFAULT_PORT,
+)
 
 
 def serve_cmd(
     task: list[str] = typer.Option(None, "--task", "-t", help="Serve only this task (repeatable); default: all."),
-    port: int = typer.Option(50051, "--port", "-p", min=0, max=65535, help="TCP port (0 picks a free one)."),
-    host: str = typer.Option("127.0.0.1", "--host", help="Address to bind; loopback unless you mean otherwise."),
-    max_clients: int = typer.Option(16, "--max-clients", min=1, help="Streams served at once."),
+    port: int = typer.Option(DEFAULT_PORT, "--port", "-p", min=0, max=65535, help="TCP port (0 picks a free one)."),
+    host: str = typer.Option(DEFAULT_HOST, "--host", help="Address to bind; loopback unless you mean otherwise."),
+    max_clients: int = typer.Option(DEFAULT_MAX_CLIENTS, "--max-clients", min=1, help="Streams served at once."),
+    max_worlds: int = typer.Option(DEFAULT_MAX_WORLDS, "--max-worlds", min=1, help="Worlds one stream may hold."),
+    idle_timeout: float = typer.Option(
+        DEFAULT_IDLE_TIMEOUT,
+        "--idle-timeout",
+        min=0.0,
+        help="Seconds without a request after which a stream is cancelled and its worlds closed (0: never).",
+    ),
 ) -> None:
     """Serve tasks over dm_env_rpc (world settings: task, seed; see docs/clients.md)."""
     from safebench.server import start_server
 
     try:
-        running = start_server(task or None, host=host, port=port, max_clients=max_clients)
+        running = start_server(
+            task or None,
+            host=host,
+            port=port,
+            max_clients=max_clients,
+            max_worlds=max_worlds,
+            idle_timeout=idle_timeout or None,
+        )
     except (RegistryError, OSError) as exc:
         Console(stderr=True).print(f"[red]error:[/red] {exc}", markup=True, highlight=False)
         raise typer.Exit(2) from None

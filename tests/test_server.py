@@ -195,6 +195,64 @@ def test_the_default_host_is_loopback():
         running.stop(grace=None)
 
 
+def test_one_world_too_many_on_a_stream_is_refused():
+    running = start_server(["SafePendulum-v0"], port=0, max_worlds=2)
+    channel = grpc.insecure_channel(running.address)
+    conn = dm_connection.Connection(channel)
+    try:
+        names = [
+            conn.send(dm_env_rpc_pb2.CreateWorldRequest(settings=_settings("SafePendulum-v0", s))).world_name
+            for s in range(2)
+        ]
+        refused = _error(conn, dm_env_rpc_pb2.CreateWorldRequest(settings=_settings("SafePendulum-v0", 2)))
+        assert refused.code == grpc.StatusCode.RESOURCE_EXHAUSTED.value[0]
+        assert "holds 2 worlds" in refused.message and "--max-worlds" in refused.message
+        assert running.servicer.live_worlds() == 2
+        conn.send(dm_env_rpc_pb2.DestroyWorldRequest(world_name=names[0]))
+        conn.send(dm_env_rpc_pb2.CreateWorldRequest(settings=_settings("SafePendulum-v0", 2)))  # room again
+        # The cap is per stream: another stream has its own.
+        other_channel = grpc.insecure_channel(running.address)
+        other = dm_connection.Connection(other_channel)
+        other.send(dm_env_rpc_pb2.CreateWorldRequest(settings=_settings("SafePendulum-v0", 3)))
+        assert running.servicer.live_worlds() == 3
+        other.close()
+        other_channel.close()
+    finally:
+        conn.close()
+        channel.close()
+        running.stop(grace=None)
+
+
+def test_an_idle_stream_is_cancelled_and_its_worlds_closed_while_a_busy_one_is_kept():
+    running = start_server(["SafePendulum-v0"], port=0, idle_timeout=1.5)
+    channels = [grpc.insecure_channel(running.address) for _ in range(2)]
+    idle, busy = (dm_connection.Connection(c) for c in channels)
+    try:
+        for seed in range(2):
+            idle.send(dm_env_rpc_pb2.CreateWorldRequest(settings=_settings("SafePendulum-v0", seed)))
+        _, specs = _join(busy, "SafePendulum-v0", 5)
+        assert running.servicer.live_worlds() == 3
+
+        def only_busy_left() -> bool:
+            _step(busy, specs, np.array([0.0], np.float32))  # the busy client keeps its stream alive
+            return running.servicer.live_worlds() == 1
+
+        assert _wait_for(only_busy_left, timeout=60)
+        with pytest.raises(grpc.RpcError) as cancelled:
+            idle.send(dm_env_rpc_pb2.LeaveWorldRequest())
+        assert cancelled.value.code() == grpc.StatusCode.CANCELLED
+        assert _step(busy, specs, np.array([0.0], np.float32))[0] == RUNNING
+    finally:
+        for conn in (idle, busy):
+            try:
+                conn.close()
+            except grpc.RpcError:
+                pass
+        for channel in channels:
+            channel.close()
+        running.stop(grace=None)
+
+
 def test_one_stream_too_many_is_refused_not_queued():
     running = start_server(port=0, max_clients=1)
     channels = [grpc.insecure_channel(running.address) for _ in range(2)]

@@ -18,6 +18,18 @@ logger = logging.getLogger(__name__)
 #: Loopback only unless asked: the server runs arbitrary episodes for whoever connects.
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 50051
+DEFAULT_MAX_CLIENTS = 16
+DEFAULT_MAX_WORLDS = 16
+DEFAULT_IDLE_TIMEOUT = 600.0
+
+_OPTIONS = [
+    # Ping a quiet connection every 30 s and drop it when no answer comes in 10 s: a client whose host or
+    # network vanished (no FIN, no RST) loses its stream, and so its worlds, within a minute.
+    ("grpc.keepalive_time_ms", 30_000),
+    ("grpc.keepalive_timeout_ms", 10_000),
+    ("grpc.keepalive_permit_without_calls", 1),
+    ("grpc.http2.max_pings_without_data", 0),  # a long-lived stream may be quiet between episodes
+]
 
 
 @dataclass
@@ -38,6 +50,7 @@ class RunningServer:
         client stream is open: stop it, or use it as a context manager.
         """
         self.server.stop(grace).wait()
+        self.servicer.shutdown()
 
     def __enter__(self) -> RunningServer:
         return self
@@ -50,28 +63,38 @@ def start_server(
     tasks: Iterable[str] | None = None,
     host: str = DEFAULT_HOST,
     port: int = DEFAULT_PORT,
-    max_clients: int = 16,
+    max_clients: int = DEFAULT_MAX_CLIENTS,
+    max_worlds: int = DEFAULT_MAX_WORLDS,
+    idle_timeout: float | None = DEFAULT_IDLE_TIMEOUT,
 ) -> RunningServer:
     """Start serving (returns at once; ``port=0`` picks a free port, see ``.port``).
 
     ``tasks`` restricts the worlds a client may create (every id is checked now: an unknown one raises
     ``RegistryError``); None serves every registered task. Each open stream holds one worker thread, so
     at most ``max_clients`` streams run at once; one more is refused with RESOURCE_EXHAUSTED, not queued.
+    A stream holds at most ``max_worlds`` worlds, and one that sends nothing for ``idle_timeout`` seconds
+    (None: never) is cancelled and its worlds closed.
+
+    Actions are checked against the bounds the specs publish: a value outside them is refused with
+    INVALID_ARGUMENT (the in-process env would clip it), so a client clips before sending.
     """
     served = None if tasks is None else [spec(t).id for t in tasks]
     if max_clients < 1:
         raise ValueError(f"max_clients must be at least 1, got {max_clients}")
-    servicer = EnvironmentServicer(served)
+    servicer = EnvironmentServicer(served, max_worlds=max_worlds, idle_timeout=idle_timeout)
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=max_clients, thread_name_prefix="safebench-rpc"),
         maximum_concurrent_rpcs=max_clients,
+        options=_OPTIONS,
     )
     dm_env_rpc_pb2_grpc.add_EnvironmentServicer_to_server(servicer, server)
     try:
         bound = server.add_insecure_port(f"{host}:{port}")
     except RuntimeError as exc:  # newer grpcio raises; older ones return 0
+        servicer.shutdown()
         raise OSError(f"cannot bind {host}:{port}: {exc}") from None
     if bound == 0:
+        servicer.shutdown()
         raise OSError(f"cannot bind {host}:{port}")
     server.start()
     logger.info("dm_env_rpc server on %s:%d", host, bound)

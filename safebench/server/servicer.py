@@ -4,6 +4,11 @@ A stream owns the worlds it creates: only it can join, reset or destroy them, an
 (the client leaves, crashes or its connection drops) every one of them is closed. A client that vanishes
 leaves nothing behind. A stream joins at most one world at a time, as the protocol has it.
 
+A stream holds at most ``max_worlds`` worlds (one more CreateWorld is refused with RESOURCE_EXHAUSTED),
+and one that sends no request for ``idle_timeout`` seconds is cancelled and its worlds closed: a client
+that stopped without closing its connection (a frozen process, a debugger) does not hold a server slot
+forever. A peer that is gone altogether is found sooner by gRPC's keepalive pings (see ``runner``).
+
 Every request gets one response; a refused request gets ``EnvironmentResponse.error`` (a
 ``google.rpc.Status`` with the gRPC code and the env's or server's message) and the stream stays usable.
 """
@@ -13,6 +18,7 @@ from __future__ import annotations
 import itertools
 import logging
 import threading
+import time
 from collections.abc import Iterable, Iterator
 
 import grpc
@@ -43,8 +49,10 @@ def _task_setting(settings) -> str:
 class Session:
     """The worlds of one stream and the one it has joined."""
 
-    def __init__(self, served: frozenset[str] | None):
+    def __init__(self, served: frozenset[str] | None, max_worlds: int):
         self._served = served
+        self._max_worlds = max_worlds
+        self.last_request = time.monotonic()  # when the stream last sent (or was answered) a request
         self._worlds: dict[str, World] = {}
         self._joined: str | None = None
         self._lock = threading.Lock()  # a stream's end may race its last request
@@ -55,6 +63,7 @@ class Session:
         return len(self._worlds)
 
     def handle(self, request: dm_env_rpc_pb2.EnvironmentRequest) -> dm_env_rpc_pb2.EnvironmentResponse:
+        self.last_request = time.monotonic()
         response = dm_env_rpc_pb2.EnvironmentResponse()
         kind = request.WhichOneof("payload")
         try:
@@ -74,6 +83,7 @@ class Session:
             response.error.CopyFrom(
                 status_pb2.Status(code=grpc.StatusCode.INTERNAL.value[0], message=f"{type(exc).__name__}: {exc}")
             )
+        self.last_request = time.monotonic()  # a slow request does not count as idle time
         return response
 
     def _world(self, name: str) -> World:
@@ -94,6 +104,12 @@ class Session:
         seed = seed_setting(request.settings, "CreateWorld", required=True)
         if self._served is not None and task_id not in self._served:
             raise not_found(f"task {task_id!r} is not served here; served: {sorted(self._served)}")
+        if len(self._worlds) >= self._max_worlds:
+            raise RequestError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"this stream already holds {len(self._worlds)} worlds, the most the server allows per stream "
+                f"(safebench serve --max-worlds); destroy one before creating another",
+            )
         world = World(task_id, seed)
         name = f"{task_id}#{next(_world_numbers)}"
         self._worlds[name] = world
@@ -150,27 +166,57 @@ class Session:
 
 
 class EnvironmentServicer(dm_env_rpc_pb2_grpc.EnvironmentServicer):
-    """Serves SafeBench tasks (all registered ones, or only ``served``) over dm_env_rpc."""
+    """Serves SafeBench tasks (all registered ones, or only ``served``) over dm_env_rpc.
 
-    def __init__(self, served: Iterable[str] | None = None):
+    ``max_worlds`` caps the worlds one stream holds; a stream idle for ``idle_timeout`` seconds (None:
+    never) is cancelled, its worlds closed. Call ``shutdown`` when the server stops (it ends the idle watch).
+    """
+
+    def __init__(self, served: Iterable[str] | None = None, max_worlds: int = 16, idle_timeout: float | None = 600.0):
+        if max_worlds < 1:
+            raise ValueError(f"max_worlds must be at least 1, got {max_worlds}")
+        if idle_timeout is not None and not idle_timeout > 0:
+            raise ValueError(f"idle_timeout must be positive seconds (or None for never), got {idle_timeout}")
         self.served = None if served is None else frozenset(served)
-        self._sessions: set[Session] = set()
+        self.max_worlds = max_worlds
+        self.idle_timeout = idle_timeout
+        self._sessions: dict[Session, grpc.ServicerContext] = {}
         self._lock = threading.Lock()
+        self._stopped = threading.Event()
+        if idle_timeout is not None:
+            # One watcher for all streams: a timer re-armed on every request would cost a thread per step.
+            threading.Thread(target=self._watch_idle, name="safebench-rpc-idle", daemon=True).start()
 
     def live_worlds(self) -> int:
         """Worlds held by streams that are still open (0 once every client has gone)."""
         with self._lock:
             return sum(s.world_count for s in self._sessions)
 
+    def shutdown(self) -> None:
+        self._stopped.set()
+
+    def _watch_idle(self) -> None:
+        period = min(1.0, self.idle_timeout / 4)
+        while not self._stopped.wait(period):
+            now = time.monotonic()
+            with self._lock:
+                idle = [(s, c) for s, c in self._sessions.items() if now - s.last_request > self.idle_timeout]
+            for session, context in idle:
+                logger.warning(
+                    "stream idle for more than %g s: cancelled, %d world(s) closed", self.idle_timeout, session.world_count
+                )
+                session.close()
+                context.cancel()  # the client sees CANCELLED; the stream's worker thread is freed
+
     def Process(self, request_iterator: Iterator, context: grpc.ServicerContext):
-        session = Session(self.served)
+        session = Session(self.served, self.max_worlds)
         with self._lock:
-            self._sessions.add(session)
+            self._sessions[session] = context
 
         def end() -> None:
             session.close()
             with self._lock:
-                self._sessions.discard(session)
+                self._sessions.pop(session, None)
 
         # The callback runs when the RPC ends for any reason, even while this generator is not resumed.
         context.add_callback(end)
