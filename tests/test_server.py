@@ -195,6 +195,21 @@ def test_the_default_host_is_loopback():
         running.stop(grace=None)
 
 
+def test_a_second_server_on_a_taken_port_is_refused():
+    running = start_server(port=0)
+    try:
+        with pytest.raises(OSError, match=f"cannot bind 127.0.0.1:{running.port}"):
+            start_server(port=running.port)
+        # The first server still serves.
+        channel = grpc.insecure_channel(running.address)
+        conn = dm_connection.Connection(channel)
+        _join(conn, "SafePendulum-v0", 0)
+        conn.close()
+        channel.close()
+    finally:
+        running.stop(grace=None)
+
+
 def test_one_world_too_many_on_a_stream_is_refused():
     running = start_server(["SafePendulum-v0"], port=0, max_worlds=2)
     channel = grpc.insecure_channel(running.address)

@@ -23,6 +23,9 @@ DEFAULT_MAX_WORLDS = 16
 DEFAULT_IDLE_TIMEOUT = 600.0
 
 _OPTIONS = [
+    # gRPC sets SO_REUSEPORT by default, so a second server on a taken port would bind silently and share
+    # (or steal) its connections; without it the second bind fails and start_server says so.
+    ("grpc.so_reuseport", 0),
     # Ping a quiet connection every 30 s and drop it when no answer comes in 10 s: a client whose host or
     # network vanished (no FIN, no RST) loses its stream, and so its worlds, within a minute.
     ("grpc.keepalive_time_ms", 30_000),
@@ -73,7 +76,7 @@ def start_server(
     ``RegistryError``); None serves every registered task. Each open stream holds one worker thread, so
     at most ``max_clients`` streams run at once; one more is refused with RESOURCE_EXHAUSTED, not queued.
     A stream holds at most ``max_worlds`` worlds, and one that sends nothing for ``idle_timeout`` seconds
-    (None: never) is cancelled and its worlds closed.
+    (None: never) is cancelled and its worlds closed. A port another server holds raises ``OSError``.
 
     Actions are checked against the bounds the specs publish: a value outside them is refused with
     INVALID_ARGUMENT (the in-process env would clip it), so a client clips before sending.
@@ -92,10 +95,10 @@ def start_server(
         bound = server.add_insecure_port(f"{host}:{port}")
     except RuntimeError as exc:  # newer grpcio raises; older ones return 0
         servicer.shutdown()
-        raise OSError(f"cannot bind {host}:{port}: {exc}") from None
+        raise OSError(f"cannot bind {host}:{port} (is another server on that port?): {exc}") from None
     if bound == 0:
         servicer.shutdown()
-        raise OSError(f"cannot bind {host}:{port}")
+        raise OSError(f"cannot bind {host}:{port} (is another server on that port?)")
     server.start()
     logger.info("dm_env_rpc server on %s:%d", host, bound)
     return RunningServer(server=server, servicer=servicer, host=host, port=bound)
