@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import subprocess
 import sys
@@ -187,12 +188,41 @@ def test_only_the_served_tasks_can_be_created():
         start_server(["NoSuchTask-v0"], port=0)
 
 
+def _listening_addresses(port: int) -> list[ipaddress.IPv4Address | ipaddress.IPv6Address]:
+    """The local addresses of the kernel's listening TCP sockets on ``port`` (from /proc/net/tcp{,6})."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = open(table).read().splitlines()[1:]
+        except FileNotFoundError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            address, hex_port = local.split(":")
+            if state == "0A" and int(hex_port, 16) == port:  # 0A: LISTEN
+                raw = bytes.fromhex(address)
+                # The kernel writes each 32-bit word in host (little-endian) order.
+                words = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
+                ip = ipaddress.ip_address(words)
+                # gRPC listens on a dual-stack IPv6 socket: 127.0.0.1 shows as ::ffff:127.0.0.1.
+                found.append(getattr(ip, "ipv4_mapped", None) or ip)
+    return found
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/net/tcp"), reason="needs Linux's /proc/net/tcp")
 def test_the_default_host_is_loopback():
     running = start_server(port=0)
     try:
-        assert running.host == "127.0.0.1"
+        # What the kernel says is listening, not what the server object says it asked for.
+        assert _listening_addresses(running.port) == [ipaddress.ip_address("127.0.0.1")]
     finally:
         running.stop(grace=None)
+    wide = start_server(host="0.0.0.0", port=0)  # the check itself sees a non-loopback bind
+    try:
+        listening = _listening_addresses(wide.port)
+        assert listening and not any(ip.is_loopback for ip in listening)
+    finally:
+        wide.stop(grace=None)
 
 
 def test_a_second_server_on_a_taken_port_is_refused():
