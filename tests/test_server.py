@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import dm_env
 import grpc
@@ -18,6 +19,7 @@ from dm_env_rpc.v1 import dm_env_adaptor, dm_env_rpc_pb2, error, tensor_utils
 
 import safebench
 from safebench.server import start_server
+from safebench.server.world import World
 
 RUNNING = dm_env_rpc_pb2.EnvironmentStateType.RUNNING
 TERMINATED = dm_env_rpc_pb2.EnvironmentStateType.TERMINATED
@@ -421,3 +423,35 @@ def test_cli_serve_serves_and_stops_on_sigterm():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "clients.md"
+_BEGIN, _END = "<!-- served-tensors:begin -->", "<!-- served-tensors:end -->"
+
+
+def _tensor(spec: dm_env_rpc_pb2.TensorSpec) -> str:
+    return f"{dm_env_rpc_pb2.DataType.Name(spec.dtype)} `{list(spec.shape)}`"
+
+
+def _served_tensor_table() -> str:
+    """The docs' per-task table, from the specs a served world sends (every registered task)."""
+    lines = ["| task | action | observation | cost terms |", "| --- | --- | --- | --- |"]
+    for task_spec in safebench.list_tasks():
+        world = World(task_spec.id, 0)
+        try:
+            specs = world.specs
+        finally:
+            world.close()
+        costs = ", ".join(f"`{s.name}`" for s in specs.observations.values() if s.name.startswith("cost_"))
+        lines.append(f"| `{task_spec.id}` | {_tensor(specs.actions[1])} | {_tensor(specs.observations[1])} | {costs} |")
+    return "\n".join(lines)
+
+
+def test_the_docs_per_task_dtypes_are_the_served_ones():
+    text = DOCS.read_text()
+    documented = text[text.index(_BEGIN) + len(_BEGIN) : text.index(_END)].strip()
+    served = _served_tensor_table()
+    assert documented == served, f"docs/clients.md's task list is stale; replace it with:\n{served}"
+    # The claims the prose makes about it.
+    assert "| DOUBLE `[45]` |" in served.split("`AntNav-v0`")[1].splitlines()[0]
+    assert "| FLOAT `[3]` |" in served.split("`SafePendulum-v0`")[1].splitlines()[0]
