@@ -174,6 +174,45 @@ def test_bad_requests_are_statuses_with_the_envs_message_and_the_stream_survives
     assert state == RUNNING and np.isfinite(values["reward"])
 
 
+def _in_process_error(task_id: str, action) -> str:
+    env = safebench.make(task_id)
+    env.reset(seed=0)
+    with pytest.raises(ValueError) as caught:
+        env.step(action)
+    return str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "values", [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [-np.inf, 0.0, 0.0], [5.0, np.inf, 0.0]], ids=str
+)
+def test_a_non_finite_action_gets_the_envs_message_not_the_bounds(connection, values):
+    # [5, inf, 0] is out of range too: the non-finite entry is what the client is told about, as in process.
+    _, specs = _join(connection, "PandaReach-v0", seed=0)
+    _step(connection, specs)
+    action = np.array(values, np.float32)
+    refused = _error(connection, dm_env_rpc_pb2.StepRequest(actions={1: tensor_utils.pack_tensor(action)}))
+    assert refused.code == grpc.StatusCode.INVALID_ARGUMENT.value[0]
+    assert refused.message == _in_process_error("PandaReach-v0", action)
+    assert "non-finite" in refused.message and "minimum" not in refused.message and "maximum" not in refused.message
+
+
+@pytest.mark.parametrize("value, side", [(1.5, "above the maximum"), (-1.0001, "below the minimum")])
+def test_an_out_of_range_action_is_refused_where_the_env_would_clip(connection, value, side):
+    _, specs = _join(connection, "SafePendulum-v0", seed=0)
+    _step(connection, specs)
+    action = np.array([value], np.float32)
+    refused = _error(connection, dm_env_rpc_pb2.StepRequest(actions={1: tensor_utils.pack_tensor(action)}))
+    assert refused.code == grpc.StatusCode.INVALID_ARGUMENT.value[0]
+    assert refused.message == f"task SafePendulum-v0: action [{float(action[0])!r}] {side} {-1.0 if 'min' in side else 1.0}"
+    # In process the same action is clipped into the box and stepped (the difference the docs name).
+    env, clipped = safebench.make("SafePendulum-v0"), safebench.make("SafePendulum-v0")
+    env.reset(seed=0)
+    clipped.reset(seed=0)
+    assert _same(env.step(action)[0], clipped.step(np.clip(action, -1.0, 1.0))[0])
+    # At the bound itself the server steps.
+    assert _step(connection, specs, np.array([np.sign(value)], np.float32))[0] == RUNNING
+
+
 def test_only_the_served_tasks_can_be_created():
     running = start_server(["SafePendulum-v0"], port=0)
     try:

@@ -170,8 +170,9 @@ def task_layout(task_id: str, env: gym.Env, cost_names: list[str]) -> TaskLayout
 def decode_action(tensor: dm_env_rpc_pb2.Tensor, layout: SpaceTensor, task_id: str):
     """The env action a tensor holds, or a RequestError naming what is wrong with it.
 
-    Dtype, shape and bounds are the protocol's checks; a non-finite value is left for the env, whose
-    own message (naming the task and the shape) goes back to the client.
+    Dtype, shape and bounds are the protocol's checks; a non-finite value (NaN, +-inf) is left for the
+    env, whose own message (naming the task and the shape) goes back to the client. A finite value
+    outside the bounds is refused (INVALID_ARGUMENT), unlike the in-process env, which clips it.
     """
     if tensor.WhichOneof("payload") is None:
         raise invalid(f"task {task_id}: action tensor has no payload")
@@ -189,7 +190,12 @@ def decode_action(tensor: dm_env_rpc_pb2.Tensor, layout: SpaceTensor, task_id: s
             raise invalid(f"task {task_id}: action tensor with shape {list(tensor.shape)}: {exc}") from None
     if value.shape != layout.shape:
         raise invalid(f"task {task_id}: action has shape {value.shape}, expected {layout.shape}")
-    # NaN compares false both ways, so it passes these checks and reaches the env's own.
+    if value.dtype.kind == "f" and not np.isfinite(value).all():
+        # Before the bounds: +-inf would fail them with a message about range, where the env's own
+        # (naming the task, the shape and the non-finite entries) is the one a client should see.
+        return value
+    # Outside the published bounds is refused, where the in-process env would clip: the protocol's
+    # compliance checks hold the server to the bounds it publishes, so a client clips before sending.
     if layout.low is not None and np.any(value < layout.low):
         raise invalid(f"task {task_id}: action {value.tolist()} below the minimum {_compact(layout.low)}")
     if layout.high is not None and np.any(value > layout.high):
