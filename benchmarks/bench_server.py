@@ -1,7 +1,8 @@
 """Steps per second over dm_env_rpc on loopback next to the in-process env, in one run.
 
 For each task (default ``SafePendulum-v0`` and ``PandaReach-v0``) the same seeded action sequence is
-stepped two ways, interleaved in chunks of ``--chunk`` steps (alternating which goes first):
+stepped two ways, interleaved in chunks of ``--chunk`` steps (alternating which goes first), each side
+until it has been timed for ``--seconds`` (so the faster side runs more chunks, not fewer seconds):
 
 * in process: ``env.step(action)`` on ``safebench.make(task)``;
 * over loopback: a Python ``dm_env_rpc`` client (one stream, all observations requested: observation,
@@ -100,10 +101,13 @@ def bench(address: str, task_id: str, seconds: float, chunk: int, seed: int = 0)
     times: dict[str, list[float]] = {"in_process": [], "rpc": []}
     spent = {"in_process": 0.0, "rpc": 0.0}
     turn = 0
-    while max(spent.values()) < seconds:
+    # Each side has its own budget: a side that has had its seconds sits out the remaining chunks.
+    while min(spent.values()) < seconds:
         actions = [space.sample() for _ in range(chunk)]
         sides = [("in_process", local), ("rpc", remote)]
         for name, side in sides if turn % 2 == 0 else reversed(sides):
+            if spent[name] >= seconds:
+                continue
             t0 = time.perf_counter()
             side.run(actions)
             elapsed = time.perf_counter() - t0
@@ -111,8 +115,10 @@ def bench(address: str, task_id: str, seconds: float, chunk: int, seed: int = 0)
             times[name].append(elapsed / chunk * 1e6)
         turn += 1
     remote.close()
-    row = {"task": task_id, "chunks": turn, "chunk_steps": chunk}
+    row = {"task": task_id, "chunk_steps": chunk}
     for name, values in times.items():
+        row[f"{name}_chunks"] = len(values)
+        row[f"{name}_seconds"] = round(spent[name], 2)
         row[f"{name}_us"] = round(_percentile(values, 20), 1)
         row[f"{name}_us_median"] = round(statistics.median(values), 1)
         row[f"{name}_steps_per_s"] = round(1e6 / _percentile(values, 20), 1)
