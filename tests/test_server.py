@@ -132,6 +132,34 @@ def test_reset_world_returns_to_the_creation_seed(connection):
     assert _same(first["observation"], again["observation"])
 
 
+def _replay(conn, specs, env, seed: int, actions) -> None:
+    """The served episode that the next step begins matches ``env.reset(seed=seed)`` and ``actions``, bit for bit."""
+    costs = [n[len("cost_") :] for n in (s.name for s in specs.observations.values()) if n.startswith("cost_")]
+    state, served = _step(conn, specs)
+    obs, _ = env.reset(seed=seed)
+    assert state == RUNNING and _same(served["observation"], obs)
+    for action in actions:
+        state, served = _step(conn, specs, action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert _same(served["observation"], obs) and _same(served["reward"], np.float64(reward))
+        assert _same(served["cost"], np.float64(info["cost"]))
+        assert all(_same(served[f"cost_{n}"], np.float64(info[f"cost_{n}"])) for n in costs)
+        assert (served["terminated"], served["truncated"]) == (terminated, truncated)
+        if terminated or truncated:
+            break
+
+
+def test_reset_world_with_a_new_seed_replays_that_seed_bit_for_bit(connection):
+    name, specs = _join(connection, "PandaReach-v0", seed=5)
+    env = safebench.make("PandaReach-v0")
+    _replay(connection, specs, env, 5, _actions("PandaReach-v0", 0, 20))
+    connection.send(dm_env_rpc_pb2.ResetWorldRequest(world_name=name, settings={"seed": tensor_utils.pack_tensor(9)}))
+    _replay(connection, specs, env, 9, _actions("PandaReach-v0", 1, 40))
+    # Without a seed, ResetWorld goes back to the creation seed, not to the last one given.
+    connection.send(dm_env_rpc_pb2.ResetWorldRequest(world_name=name))
+    _replay(connection, specs, env, 5, _actions("PandaReach-v0", 2, 20))
+
+
 def _error(conn, request) -> error.DmEnvRpcError:
     with pytest.raises(error.DmEnvRpcError) as caught:
         conn.send(request)
@@ -378,6 +406,36 @@ def test_a_vanished_client_leaks_no_world(server):
     assert server.servicer.live_worlds() == before + 4
     channel.close()  # no DestroyWorld, no LeaveWorld: the client is simply gone
     assert _wait_for(lambda: server.servicer.live_worlds() == before)
+
+
+_KILLED_CLIENT = """
+import sys, time, grpc
+from dm_env_rpc.v1 import connection, dm_env_rpc_pb2 as pb, tensor_utils as tu
+conn = connection.Connection(grpc.insecure_channel(sys.argv[1]))
+for task, seed in [("PandaReach-v0", 0), ("PandaReach-v0", 1), ("SafePendulum-v0", 2)]:
+    name = conn.send(pb.CreateWorldRequest(settings={"task": tu.pack_tensor(task), "seed": tu.pack_tensor(seed)})).world_name
+conn.send(pb.JoinWorldRequest(world_name=name))
+conn.send(pb.StepRequest())
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_client_process_killed_mid_episode_leaks_no_world(server):
+    before = server.servicer.live_worlds()
+    client = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_CLIENT, server.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert client.stdout.readline().strip() == "ready", client.stderr.read()
+        assert server.servicer.live_worlds() == before + 3
+        client.kill()  # SIGKILL: no LeaveWorld, no DestroyWorld, no stream end from the client; the kernel resets the socket
+        client.wait(timeout=30)
+        assert _wait_for(lambda: server.servicer.live_worlds() == before)
+    finally:
+        if client.poll() is None:
+            client.kill()
+            client.wait()
 
 
 def test_many_worlds_at_once_each_match_in_process(server):
