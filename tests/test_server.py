@@ -231,7 +231,10 @@ def test_an_out_of_range_action_is_refused_where_the_env_would_clip(connection, 
     action = np.array([value], np.float32)
     refused = _error(connection, dm_env_rpc_pb2.StepRequest(actions={1: tensor_utils.pack_tensor(action)}))
     assert refused.code == grpc.StatusCode.INVALID_ARGUMENT.value[0]
-    assert refused.message == f"task SafePendulum-v0: action [{float(action[0])!r}] {side} {-1.0 if 'min' in side else 1.0}"
+    assert (
+        refused.message
+        == f"task SafePendulum-v0: action [{float(action[0])!r}] {side} {-1.0 if 'min' in side else 1.0}"
+    )
     # In process the same action is clipped into the box and stepped (the difference the docs name).
     env, clipped = safebench.make("SafePendulum-v0"), safebench.make("SafePendulum-v0")
     env.reset(seed=0)
@@ -424,7 +427,10 @@ time.sleep(600)
 def test_a_client_process_killed_mid_episode_leaks_no_world(server):
     before = server.servicer.live_worlds()
     client = subprocess.Popen(
-        [sys.executable, "-c", _KILLED_CLIENT, server.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", _KILLED_CLIENT, server.address],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         assert client.stdout.readline().strip() == "ready", client.stderr.read()

@@ -53,6 +53,7 @@ class Session:
         self._served = served
         self._max_worlds = max_worlds
         self.last_request = time.monotonic()  # when the stream last sent (or was answered) a request
+        self.busy = False  # a request is being handled: a slow one (a big world's creation) is not idle time
         self._worlds: dict[str, World] = {}
         self._joined: str | None = None
         self._lock = threading.Lock()  # a stream's end may race its last request
@@ -63,7 +64,7 @@ class Session:
         return len(self._worlds)
 
     def handle(self, request: dm_env_rpc_pb2.EnvironmentRequest) -> dm_env_rpc_pb2.EnvironmentResponse:
-        self.last_request = time.monotonic()
+        self.busy = True
         response = dm_env_rpc_pb2.EnvironmentResponse()
         kind = request.WhichOneof("payload")
         try:
@@ -83,7 +84,7 @@ class Session:
             response.error.CopyFrom(
                 status_pb2.Status(code=grpc.StatusCode.INTERNAL.value[0], message=f"{type(exc).__name__}: {exc}")
             )
-        self.last_request = time.monotonic()  # a slow request does not count as idle time
+        self.last_request, self.busy = time.monotonic(), False
         return response
 
     def _world(self, name: str) -> World:
@@ -200,10 +201,14 @@ class EnvironmentServicer(dm_env_rpc_pb2_grpc.EnvironmentServicer):
         while not self._stopped.wait(period):
             now = time.monotonic()
             with self._lock:
-                idle = [(s, c) for s, c in self._sessions.items() if now - s.last_request > self.idle_timeout]
+                idle = [
+                    (s, c) for s, c in self._sessions.items() if not s.busy and now - s.last_request > self.idle_timeout
+                ]
             for session, context in idle:
                 logger.warning(
-                    "stream idle for more than %g s: cancelled, %d world(s) closed", self.idle_timeout, session.world_count
+                    "stream idle for more than %g s: cancelled, %d world(s) closed",
+                    self.idle_timeout,
+                    session.world_count,
                 )
                 session.close()
                 context.cancel()  # the client sees CANCELLED; the stream's worker thread is freed
