@@ -8,7 +8,7 @@ import typer
 from rich.console import Console
 
 from safebench.registry import RegistryError
-from safebench.server.runner import (
+from safebench.server.defaults import (
     DEFAULT_HOST,
     DEFAULT_IDLE_TIMEOUT,
     DEFAULT_MAX_CLIENTS,

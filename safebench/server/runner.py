@@ -11,16 +11,17 @@ import grpc
 from dm_env_rpc.v1 import dm_env_rpc_pb2_grpc
 
 from safebench.registry import spec
+from safebench.server.defaults import (
+    DEFAULT_HOST,
+    DEFAULT_IDLE_TIMEOUT,
+    DEFAULT_MAX_CLIENTS,
+    DEFAULT_MAX_WORLDS,
+    DEFAULT_PORT,
+)
 from safebench.server.servicer import EnvironmentServicer
 
 logger = logging.getLogger(__name__)
 
-#: Loopback only unless asked: the server runs arbitrary episodes for whoever connects.
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 50051
-DEFAULT_MAX_CLIENTS = 16
-DEFAULT_MAX_WORLDS = 16
-DEFAULT_IDLE_TIMEOUT = 600.0
 
 _OPTIONS = [
     # gRPC sets SO_REUSEPORT by default, so a second server on a taken port would bind silently and share
