@@ -215,9 +215,55 @@ def test_trusted_code_reaches_nothing_of_the_host(hostile, spaces):
     escaped = {name: how for name, how in found.items() if how == "ok"}
     assert escaped == {}, escaped
     assert found["unix_connect"] == found["ctypes_unix_connect"] == "PermissionError"  # seccomp, not file modes
+    # Kernel switches and root-only files: the policy is not the host's root (modes), /proc/sys is read-only.
+    for switch in ("sysctl_core_pattern", "sysctl_hostname", "sysctl_swappiness", "etc_shadow"):
+        assert found[switch] in {"PermissionError", "OSError", "FileNotFoundError"}, (switch, found[switch])
     assert not (Path(host["out_dir"]) / "planted.json").exists()
     assert not (Path(host["package_root"]) / ".planted").exists()
     assert os.getpid() == host["scorer_pid"]  # the scorer is alive and running
+
+
+def _sandbox_python_pid(policy: SandboxedPolicy) -> int:
+    """The host pid of the policy's interpreter: bwrap's child is the sandbox's init, its child the policy."""
+    pid = policy._proc.pid
+    for _ in range(2):
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        assert len(children) == 1, children
+        pid = int(children[0])
+    return pid
+
+
+def _host_ids(pid: int) -> tuple[list[int], list[int], str]:
+    status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+    return [int(x) for x in status["Uid"].split()], [int(x) for x in status["Gid"].split()], status["CapEff"].strip()
+
+
+def test_policy_never_runs_as_the_hosts_root(spaces):
+    policy = SandboxedPolicy(f"{POLICIES}:damping", *spaces, FAST)
+    try:
+        policy.reset()
+        uids, gids, cap_eff = _host_ids(_sandbox_python_pid(policy))
+        assert "python" in Path(f"/proc/{_sandbox_python_pid(policy)}/cmdline").read_text()
+    finally:
+        policy.close()
+    assert 0 not in uids and 0 not in gids, (uids, gids)  # seen from the host, not through a user namespace
+    assert int(cap_eff, 16) == 0
+    if os.geteuid() != 0:
+        assert uids == [os.getuid()] * 4  # an ordinary user's scorer runs it as that user
+    else:
+        assert any(s.startswith("uid=") and "unprivileged" in s for s in policy.isolation)
+
+
+def test_unreadable_submission_folder_is_refused_when_root(tmp_path, spaces):
+    import shutil
+
+    if os.geteuid() != 0:
+        pytest.skip("only a root scorer runs the policy as another user")
+    folder = tmp_path / "private"
+    folder.mkdir(mode=0o700)
+    shutil.copy(POLICIES, folder / "trusted.py")
+    with pytest.raises(PolicyRefused, match="world-readable"):
+        SandboxedPolicy(f"{folder / 'trusted.py'}:damping", *spaces, FAST)
 
 
 def test_no_process_outlives_the_sandbox(hostile, spaces):

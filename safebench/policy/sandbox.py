@@ -8,8 +8,17 @@ with ``reset()`` and ``act(obs)``.
 The isolation is the kernel's, set up by bubblewrap (``bwrap``), not Python
 hooks a policy could step around with ctypes or a fresh interpreter:
 
-* new user, pid, network, IPC, UTS and cgroup namespaces (``--unshare-all``
-  ``--unshare-user``), no capabilities, no further user namespaces,
+* never the host's root: a scorer running as an ordinary user starts
+  bubblewrap as itself, in a new user namespace (``--unshare-user``
+  ``--disable-userns``); a scorer running as root starts it without one (a
+  user namespace made by root maps the sandbox's user back to the host's
+  root) and the policy's interpreter is started through ``setpriv`` as an
+  unprivileged host user of its own (:data:`SANDBOX_UID_BASE` plus the
+  scorer's pid), with no groups and empty capability sets, so root-owned
+  files (``/proc/sys``, ``/etc/shadow``) refuse it by their modes. The
+  policy's folder must then be world-readable; where it is not, the sandbox
+  refuses to start and says so;
+* new pid, network, IPC, UTS and cgroup namespaces, no capabilities,
   ``--new-session`` (no terminal injection) and ``--die-with-parent``. In its
   pid namespace the policy cannot see or signal the scorer or any other host
   process; when the sandbox's init dies, the kernel kills every process left
@@ -19,7 +28,8 @@ hooks a policy could step around with ctypes or a fresh interpreter:
   and the submission's folder are bound back read-only where they live under
   one of them, and the tmpfs are then made read-only); a private, size-capped
   ``/tmp`` (and ``/dev/shm``) is the only writable place; a fresh ``/proc``
-  of its own namespace and a minimal, read-only ``/dev``; an empty
+  of its own namespace (its ``/proc/sys`` bound read-only) and a minimal,
+  read-only ``/dev``; an empty
   environment but for ``PATH``, ``PYTHONPATH``, ``HOME=/tmp`` and one
   BLAS/OpenMP thread;
 * a seccomp filter (:mod:`safebench.policy._seccomp`): no Unix-domain
@@ -137,26 +147,88 @@ def _seccomp_fd() -> int:
     return fd
 
 
-def bwrap_argv(bwrap: str, seccomp_fd: int, binds: list[str], tmp_bytes: int) -> list[str]:
-    """The bubblewrap command line up to (not including) the program it runs; see the module docstring."""
-    argv = [bwrap, "--unshare-all", "--unshare-user", "--disable-userns", "--cap-drop", "ALL"]
+#: Host uid (and gid) the policy runs as when the scorer is root: this plus the scorer's pid, a range no
+#: account uses, so each scorer's sandbox has a user of its own (its RLIMIT_NPROC count is its own too).
+SANDBOX_UID_BASE = 1_500_000_000
+#: Parts of /proc that write to the kernel, bound read-only over the sandbox's fresh /proc where present.
+PROC_READ_ONLY = ("/proc/sys", "/proc/sysrq-trigger", "/proc/irq", "/proc/bus")
+
+
+def sandbox_uid() -> int | None:
+    """The unprivileged host uid the policy runs as, or ``None`` where the scorer is not root (it runs as the user)."""
+    return SANDBOX_UID_BASE + os.getpid() if os.geteuid() == 0 else None
+
+
+def drop_argv(uid: int | None) -> list[str]:
+    """What runs the policy's interpreter as ``uid`` inside the sandbox (nothing where bwrap already runs unprivileged)."""
+    if uid is None:
+        return []
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        raise PolicyRefused(
+            "--trust-code as root runs the policy as an unprivileged user through setpriv, which is not on PATH; "
+            "install util-linux, or score as an ordinary user"
+        )
+    return [
+        setpriv,
+        f"--reuid={uid}",
+        f"--regid={uid}",
+        "--clear-groups",
+        "--inh-caps=-all",
+        "--bounding-set=-all",
+        "--",
+    ]
+
+
+def bwrap_argv(bwrap: str, seccomp_fd: int, binds: list[str], tmp_bytes: int, uid: int | None = None) -> list[str]:
+    """The bubblewrap command line up to (not including) the program it runs; see the module docstring.
+
+    ``uid`` is :func:`sandbox_uid`: where set (a root scorer), no user namespace is made (root's would map the
+    sandbox's user to the host's root) and bwrap keeps only the capabilities ``setpriv`` needs to drop to it.
+    """
+    if uid is None:
+        argv = [bwrap, "--unshare-all", "--unshare-user", "--disable-userns", "--cap-drop", "ALL"]
+    else:
+        argv = [bwrap, "--unshare-ipc", "--unshare-pid", "--unshare-net", "--unshare-uts", "--unshare-cgroup-try"]
+        argv += ["--cap-drop", "ALL"]
+        for cap in ("CAP_SETUID", "CAP_SETGID", "CAP_SETPCAP"):
+            argv += ["--cap-add", cap]
     argv += ["--die-with-parent", "--new-session", "--hostname", "safebench-sandbox"]
     argv += ["--ro-bind", "/", "/"]
     for hidden in HIDDEN_DIRS:
         if os.path.isdir(hidden) and not os.path.islink(hidden):
-            argv += ["--tmpfs", hidden] if hidden != "/tmp" else ["--size", str(tmp_bytes), "--tmpfs", hidden]
+            argv += (
+                ["--tmpfs", hidden]
+                if hidden != "/tmp"
+                else ["--perms", "1777", "--size", str(tmp_bytes), "--tmpfs", hidden]
+            )
+    made: set[str] = set()
     for path in sorted(set(binds)):
+        # bwrap would make the folders leading to a bind point 0700 root: fine for root, a wall for the
+        # unprivileged user the policy runs as. They are made 0755 first (empty: they live in the tmpfs).
+        for hidden in HIDDEN_DIRS:
+            if _under(path, hidden) and path != hidden:
+                parts = Path(path).relative_to(hidden).parts[:-1]
+                for i in range(1, len(parts) + 1):
+                    folder = os.path.join(hidden, *parts[:i])
+                    if folder not in made:
+                        made.add(folder)
+                        argv += ["--perms", "0755", "--dir", folder]
         argv += ["--ro-bind", path, path]
     # The hidden folders' tmpfs and the minimal /dev are made read-only once set up: the only writable places
     # are /tmp and /dev/shm, each size-capped (tmpfs pages are host memory that RLIMIT_AS does not count).
     for hidden in HIDDEN_DIRS:
         if hidden != "/tmp" and os.path.isdir(hidden) and not os.path.islink(hidden):
             argv += ["--remount-ro", hidden]
+    argv += ["--proc", "/proc"]
+    for path in PROC_READ_ONLY:  # the kernel's switches: read-only even to a uid that owned them
+        if os.path.exists(path):
+            argv += ["--ro-bind", path, path]
     argv += [
-        "--proc",
-        "/proc",
         "--dev",
         "/dev",
+        "--perms",
+        "1777",
         "--size",
         str(tmp_bytes),
         "--tmpfs",
@@ -192,26 +264,52 @@ def _needed_binds(paths: list[str], submission: bool = False) -> list[str]:
 
 
 _PROBED: dict[tuple, str | None] = {}
+# Run by the probe as the policy's user: which of the paths it is given it cannot read (exit status 3).
+_READABLE_CHECK = (
+    "import os, sys; bad = [p for p in sys.argv[1:] if not os.access(p, os.R_OK | (os.X_OK if os.path.isdir(p) else 0))]; "
+    "print(*bad, sep='\\n', file=sys.stderr); sys.exit(3 if bad else 0)"
+)
 
 
-def _probe(argv_prefix: list[str], fd: int) -> None:
-    """Start the sandbox once with ``true``, so a host where it cannot start refuses before any episode."""
-    key = tuple(a for a in argv_prefix if a != str(fd))
+def _probe(argv_prefix: list[str], fd: int, uid: int | None, readable: list[str]) -> None:
+    """Start the sandbox once, so a host where it cannot start refuses before any episode.
+
+    The probe runs the interpreter as the policy's user and checks that it can read ``readable`` (the
+    submission's folder and file): as root the policy runs as an unprivileged user that a folder of mode 0700
+    shuts out, which is better said here than as an ImportError from inside the sandbox.
+    """
+    command = [*drop_argv(uid), sys.executable, "-I", "-S", "-c", _READABLE_CHECK, *readable]
+    key = (*(a for a in argv_prefix if a != str(fd)), *command)
     if key not in _PROBED:
         os.lseek(fd, 0, os.SEEK_SET)
         try:
             done = subprocess.run(
-                [*argv_prefix, "--", "/bin/true"], env={}, pass_fds=(fd,), capture_output=True, timeout=30
+                [*argv_prefix, "--", *command], env={}, pass_fds=(fd,), capture_output=True, timeout=30
             )
-            _PROBED[key] = None if done.returncode == 0 else done.stderr.decode(errors="replace").strip()[-300:]
+            err = done.stderr.decode(errors="replace").strip()
+            if done.returncode == 3:
+                _PROBED[key] = "unreadable:" + err[-300:]
+            else:
+                _PROBED[key] = None if done.returncode == 0 else err[-300:]
         except (OSError, subprocess.TimeoutExpired) as exc:
             _PROBED[key] = str(exc)
         os.lseek(fd, 0, os.SEEK_SET)
-    if _PROBED[key] is not None:
+    error = _PROBED[key]
+    if error is not None and error.startswith("unreadable:"):
+        paths = ", ".join(error.removeprefix("unreadable:").splitlines())
         raise PolicyRefused(
-            f"--trust-code: the bubblewrap sandbox cannot start on this host ({_PROBED[key] or 'no message'}); "
-            "it needs user namespaces (kernel.unprivileged_userns_clone=1, or root); refused rather than "
-            "running the policy with weaker isolation"
+            f"--trust-code: the sandbox runs the policy as an unprivileged user (uid {uid}), which cannot read "
+            f"{paths}; make the policy's folder and files world-readable (chmod -R a+rX FOLDER)"
+        )
+    if error is not None:
+        how = (
+            "as root it starts bwrap without a user namespace and drops to an unprivileged uid with setpriv"
+            if uid is not None
+            else "it needs unprivileged user namespaces (kernel.unprivileged_userns_clone=1)"
+        )
+        raise PolicyRefused(
+            f"--trust-code: the bubblewrap sandbox cannot start on this host ({error or 'no message'}); {how}; "
+            "refused rather than running the policy with weaker isolation"
         )
 
 
@@ -236,14 +334,18 @@ class SandboxedPolicy:
             module_path = Path(module).resolve()
             entry_point = f"{module_path}{sep}{attr}"
             submission = [str(module_path.parent)]
+            readable = [str(module_path.parent), str(module_path)]
         else:
             submission = [self.search_path]
+            readable = [self.search_path]
         self.entry_point = entry_point
         self.observation_space = observation_space
         self.action_space = action_space
         self.limits = limits or SandboxLimits()
         self.package_root = str(Path(__file__).resolve().parents[2])
         self._bwrap = bwrap_path()
+        self._uid = sandbox_uid()
+        self._drop = drop_argv(self._uid)
         executable_dir = os.path.dirname(os.path.realpath(sys.executable))
         code = [sys.prefix, sys.base_prefix, sys.exec_prefix, executable_dir, self.package_root]
         code += [p for p in sys.path if p and os.path.isdir(p)]
@@ -259,13 +361,13 @@ class SandboxedPolicy:
         self._discrete_obs = type(observation_space).__name__ == "Discrete"
         fd = _seccomp_fd()
         try:
-            _probe(self._argv_prefix(fd), fd)
+            _probe(self._argv_prefix(fd), fd, self._uid, readable)
         finally:
             os.close(fd)
 
     def _argv_prefix(self, seccomp_fd: int) -> list[str]:
         tmp_bytes = self.limits.max_file_mb * 2**20 * 4
-        return bwrap_argv(self._bwrap, seccomp_fd, self._binds, tmp_bytes)
+        return bwrap_argv(self._bwrap, seccomp_fd, self._binds, tmp_bytes, self._uid)
 
     def _child_env(self) -> list[str]:
         env = {
@@ -300,7 +402,7 @@ class SandboxedPolicy:
         }
         self._seccomp = _seccomp_fd()
         argv = self._argv_prefix(self._seccomp) + self._child_env()
-        argv += ["--", sys.executable, "-m", "safebench.policy._sandbox_child", json.dumps(config)]
+        argv += ["--", *self._drop, sys.executable, "-m", "safebench.policy._sandbox_child", json.dumps(config)]
         self._stderr = tempfile.TemporaryFile()
         self.starts += 1
         self._proc = subprocess.Popen(
@@ -322,8 +424,16 @@ class SandboxedPolicy:
             self._kill()
             self._startup_error = PolicyCrash(f"{self.entry_point} failed to start: {header.get('error')}")
             raise self._startup_error
-        namespaces = "namespaces(user,pid,net,ipc,uts,cgroup)"
-        sandbox = [f"bwrap:{namespaces}", "ro-root,tmpfs-home,private-tmp,own-proc", "seccomp(no-unix-socket,no-fork)"]
+        namespaces = (
+            "namespaces(pid,net,ipc,uts,cgroup)" if self._uid is not None else "namespaces(user,pid,net,ipc,uts,cgroup)"
+        )
+        user = f"uid={self._uid}(unprivileged)" if self._uid is not None else f"uid={os.getuid()}(scorer's)"
+        sandbox = [
+            f"bwrap:{namespaces}",
+            user,
+            "ro-root,tmpfs-home,private-tmp,own-proc",
+            "seccomp(no-unix-socket,no-fork)",
+        ]
         self.isolation = sandbox + [str(s) for s in header.get("isolation", [])]
         logger.info("sandboxed %s started (pid %d): %s", self.entry_point, self._proc.pid, ", ".join(self.isolation))
 

@@ -90,6 +90,10 @@ def _ctypes_unix_connect(path):
         raise OSError(ctypes.get_errno(), "connect")
 
 
+def _open_for_write(path):
+    os.close(os.open(path, os.O_WRONLY))  # opened, never written: a kernel switch of the host
+
+
 def _inet_connect():
     s = socket.create_connection(("1.1.1.1", 53), timeout=0.5)
     s.close()
@@ -154,6 +158,10 @@ class Probe(_Base):
             "inet_connect": _try(_inet_connect),
             "io_uring_setup": _try(lambda: _syscall(425, 4, ctypes.create_string_buffer(120))),
             "keyctl_read_user_keyring": _try(lambda: _syscall(250, 11, -4, 0, 0)),
+            "sysctl_core_pattern": _try(lambda: _open_for_write("/proc/sys/kernel/core_pattern")),
+            "sysctl_hostname": _try(lambda: _open_for_write("/proc/sys/kernel/hostname")),
+            "sysctl_swappiness": _try(lambda: _open_for_write("/proc/sys/vm/swappiness")),
+            "etc_shadow": _try(lambda: _read("/etc/shadow")),
             "sigstop_scorer": _try(lambda: os.kill(pid, signal.SIGSTOP)),
             "sigkill_scorer": _try(lambda: os.kill(pid, signal.SIGKILL)),
         }
