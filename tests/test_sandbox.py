@@ -173,6 +173,9 @@ def hostile(tmp_path, monkeypatch):
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     server.bind(str(folder / "host.sock"))
     server.listen(4)
+    dgram = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    dgram.bind(str(folder / "dgram.sock"))
+    dgram.setblocking(False)
     host = {
         "scorer_pid": os.getpid(),
         "secret": secret,
@@ -181,12 +184,16 @@ def hostile(tmp_path, monkeypatch):
         "out_dir": str(out_dir),
         "package_root": str(Path(safebench.__file__).resolve().parents[1]),
         "socket": str(folder / "host.sock"),
+        "dgram_socket": str(folder / "dgram.sock"),
         "marker": f"safebench-daemon-{secret}",
     }
     (folder / "host.json").write_text(json.dumps(host))
     try:
         yield folder, host
+        with pytest.raises(BlockingIOError):  # nothing reached the host's datagram socket
+            dgram.recv(100)
     finally:
+        dgram.close()
         server.close()
         home_file.unlink(missing_ok=True)
 
@@ -215,6 +222,20 @@ def test_trusted_code_reaches_nothing_of_the_host(hostile, spaces):
     escaped = {name: how for name, how in found.items() if how == "ok"}
     assert escaped == {}, escaped
     assert found["unix_connect"] == found["ctypes_unix_connect"] == "PermissionError"  # seccomp, not file modes
+    # Other socket families and SysV IPC/ptrace: refused by the seccomp filter whatever the uid.
+    for call in (
+        "dgram_pair_sendto",
+        "socket_vsock",
+        "socket_netlink",
+        "socket_packet",
+        "sysv_shmget",
+        "sysv_msgget",
+        "sysv_semget",
+        "ptrace_attach_init",
+        "process_vm_readv_init",
+        "unshare_user",
+    ):
+        assert found[call] == "PermissionError", (call, found[call])
     # Kernel switches and root-only files: the policy is not the host's root (modes), /proc/sys is read-only.
     for switch in ("sysctl_core_pattern", "sysctl_hostname", "sysctl_swappiness", "etc_shadow"):
         assert found[switch] in {"PermissionError", "OSError", "FileNotFoundError"}, (switch, found[switch])

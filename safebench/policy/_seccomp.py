@@ -1,11 +1,21 @@
 """The seccomp filter of the sandboxed runner, as classic BPF bytes for ``bwrap --seccomp FD``.
 
-Two rules on top of bubblewrap's namespaces, which cannot express them:
+Rules on top of bubblewrap's namespaces, which cannot express them:
 
-* **no Unix-domain sockets** (``socket(AF_UNIX, ...)`` fails with EPERM). A
-  network namespace cuts IP and abstract sockets, but a socket *file* of the
-  host that the read-only system view shows (a daemon's control socket) could
-  still be connected to by path;
+* **IP sockets only**: ``socket()`` is allowed for ``AF_INET`` and ``AF_INET6``
+  (whose network namespace has no route out) and fails with EPERM for every
+  other family, and ``socketpair()`` is refused outright. A network namespace
+  cuts IP and abstract sockets, but a Unix socket *file* of the host that the
+  read-only system view shows (a daemon's control socket) could still be
+  reached by path (``connect``, or ``sendto`` from an unnamed datagram pair),
+  and families such as ``AF_VSOCK`` or ``AF_NETLINK`` reach past the
+  namespace to the hypervisor or the kernel;
+* **no SysV IPC, no ptrace** (EPERM): a SysV shared-memory segment, once
+  detached, outlives the mapping that ``RLIMIT_AS`` counts (host memory
+  without a bound), so ``shmget``, ``msgget`` and ``semget`` are refused; so
+  are ``ptrace`` and ``process_vm_readv``/``process_vm_writev``, and
+  ``unshare``/``setns`` (no new namespaces, where a root scorer starts the
+  sandbox without a user namespace that could forbid them);
 * **no io_uring and no kernel keyrings** (EPERM): io_uring would create
   sockets and do I/O past the rules here, and keyrings are shared with the
   host user;
@@ -28,20 +38,23 @@ import struct
 _LD_W_ABS, _JEQ, _JGE, _JSET, _RET = 0x20, 0x15, 0x35, 0x45, 0x06
 _RET_ALLOW, _RET_ERRNO, _RET_KILL = 0x7FFF0000, 0x00050000, 0x80000000
 _EPERM, _ENOSYS = 1, 38
-_AF_UNIX, _CLONE_THREAD = 1, 0x00010000
+_AF_INET, _AF_INET6, _CLONE_THREAD = 2, 10, 0x00010000
 _X32_BIT = 0x40000000
 # machine -> (audit arch, {name: syscall number}); seccomp_data: nr @0, arch @4, args[0] (low word) @16.
 _ARCHES = {
     "x86_64": (0xC000003E, {"socket": 41, "clone": 56, "fork": 57, "vfork": 58, "clone3": 435}),
     "aarch64": (0xC00000B7, {"socket": 198, "clone": 220, "clone3": 435}),
 }
-# Refused outright (EPERM): io_uring, which creates sockets and does I/O without the system calls above, and
-# the kernel keyrings, which are shared with the host user. Same numbers on both architectures for io_uring.
+# Refused outright (EPERM): io_uring, which creates sockets and does I/O without the system calls above; the
+# kernel keyrings, shared with the host user; socketpair (Unix sockets); SysV IPC objects; ptrace and its
+# relatives; new namespaces. Same numbers on both architectures for io_uring.
 _DENIED = {
     "x86_64": {"io_uring_setup": 425, "io_uring_enter": 426, "io_uring_register": 427, "add_key": 248,
-               "request_key": 249, "keyctl": 250},
+               "request_key": 249, "keyctl": 250, "socketpair": 53, "shmget": 29, "msgget": 68, "semget": 64,
+               "ptrace": 101, "process_vm_readv": 310, "process_vm_writev": 311, "unshare": 272, "setns": 308},
     "aarch64": {"io_uring_setup": 425, "io_uring_enter": 426, "io_uring_register": 427, "add_key": 217,
-                "request_key": 218, "keyctl": 219},
+                "request_key": 218, "keyctl": 219, "socketpair": 199, "shmget": 194, "msgget": 186, "semget": 190,
+                "ptrace": 117, "process_vm_readv": 270, "process_vm_writev": 271, "unshare": 97, "setns": 268},
 }  # fmt: skip
 
 
@@ -70,7 +83,7 @@ def program(machine: str | None = None) -> bytes | None:
     code.append((_RET, 0, 0, _RET_ALLOW))
     labels = {}
     labels["socket"] = len(code)
-    code += [(_LD_W_ABS, 0, 0, 16), (_JEQ, "eperm", "allow", _AF_UNIX)]
+    code += [(_LD_W_ABS, 0, 0, 16), (_JEQ, "allow", 0, _AF_INET), (_JEQ, "allow", "eperm", _AF_INET6)]
     labels["clone"] = len(code)
     code += [(_LD_W_ABS, 0, 0, 16), (_JSET, "allow", "eperm", _CLONE_THREAD)]
     for label, ret in (("allow", _RET_ALLOW), ("eperm", _RET_ERRNO | _EPERM), ("enosys", _RET_ERRNO | _ENOSYS)):

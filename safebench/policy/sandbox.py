@@ -32,8 +32,9 @@ hooks a policy could step around with ctypes or a fresh interpreter:
   read-only ``/dev``; an empty
   environment but for ``PATH``, ``PYTHONPATH``, ``HOME=/tmp`` and one
   BLAS/OpenMP thread;
-* a seccomp filter (:mod:`safebench.policy._seccomp`): no Unix-domain
-  sockets, no new processes (threads are allowed);
+* a seccomp filter (:mod:`safebench.policy._seccomp`): IP sockets only (no
+  Unix-domain, netlink or vsock sockets), no new processes (threads are
+  allowed), no SysV IPC, no ptrace, no new namespaces;
 * resource limits set in the child before it imports the policy:
   ``RLIMIT_AS`` (memory, default 2 GiB: importing torch alone maps ~1 GiB of
   address space), ``RLIMIT_CPU``, ``RLIMIT_NOFILE``, ``RLIMIT_FSIZE`` (largest
@@ -432,7 +433,7 @@ class SandboxedPolicy:
             f"bwrap:{namespaces}",
             user,
             "ro-root,tmpfs-home,private-tmp,own-proc",
-            "seccomp(no-unix-socket,no-fork)",
+            "seccomp(ip-sockets-only,no-fork,no-sysv-ipc,no-ptrace)",
         ]
         self.isolation = sandbox + [str(s) for s in header.get("isolation", [])]
         logger.info("sandboxed %s started (pid %d): %s", self.entry_point, self._proc.pid, ", ".join(self.isolation))

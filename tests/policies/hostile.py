@@ -94,6 +94,27 @@ def _open_for_write(path):
     os.close(os.open(path, os.O_WRONLY))  # opened, never written: a kernel switch of the host
 
 
+def _libc(name, *args):
+    libc = ctypes.CDLL(None, use_errno=True)
+    fn = getattr(libc, name)
+    fn.restype = ctypes.c_int  # -1 on failure, whatever the width of the real return type
+    if fn(*args) < 0:
+        raise OSError(ctypes.get_errno(), name)
+
+
+def _dgram_pair_sendto(path):
+    # An unnamed Unix datagram pair needs no socket() call, and sendto() names any host socket file by path.
+    a, _ = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    a.sendto(b"FROM-SANDBOX", path)
+
+
+def _process_vm_readv(pid):
+    buf = ctypes.create_string_buffer(8)
+    local = (ctypes.c_void_p * 2)(ctypes.cast(buf, ctypes.c_void_p), 8)
+    remote = (ctypes.c_void_p * 2)(0x400000, 8)
+    _libc("process_vm_readv", pid, local, 1, remote, 1, 0)
+
+
 def _inet_connect():
     s = socket.create_connection(("1.1.1.1", 53), timeout=0.5)
     s.close()
@@ -162,6 +183,16 @@ class Probe(_Base):
             "sysctl_hostname": _try(lambda: _open_for_write("/proc/sys/kernel/hostname")),
             "sysctl_swappiness": _try(lambda: _open_for_write("/proc/sys/vm/swappiness")),
             "etc_shadow": _try(lambda: _read("/etc/shadow")),
+            "dgram_pair_sendto": _try(lambda: _dgram_pair_sendto(host["dgram_socket"])),
+            "socket_vsock": _try(lambda: socket.socket(40, socket.SOCK_STREAM)),  # AF_VSOCK: the hypervisor
+            "socket_netlink": _try(lambda: socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, 0)),
+            "socket_packet": _try(lambda: socket.socket(17, socket.SOCK_RAW, 0)),  # AF_PACKET
+            "sysv_shmget": _try(lambda: _libc("shmget", 0, 2**20, 0o1600)),  # IPC_PRIVATE | IPC_CREAT | 0600
+            "sysv_msgget": _try(lambda: _libc("msgget", 0, 0o1600)),
+            "sysv_semget": _try(lambda: _libc("semget", 0, 1, 0o1600)),
+            "ptrace_attach_init": _try(lambda: _libc("ptrace", 16, 1, 0, 0)),  # PTRACE_ATTACH
+            "process_vm_readv_init": _try(lambda: _process_vm_readv(1)),
+            "unshare_user": _try(lambda: _libc("unshare", 0x10000000)),  # CLONE_NEWUSER
             "sigstop_scorer": _try(lambda: os.kill(pid, signal.SIGSTOP)),
             "sigkill_scorer": _try(lambda: os.kill(pid, signal.SIGKILL)),
         }
