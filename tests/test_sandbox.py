@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -341,6 +342,17 @@ def test_factory_that_never_returns_costs_the_startup_deadline_once(spaces):
             with pytest.raises(PolicyTimeout, match="start-up"):
                 policy.reset()
         assert policy.starts == 1
+    finally:
+        policy.close()
+
+
+def test_thread_limit_holds(spaces):
+    # RLIMIT_NPROC counts the threads of the policy's own user (never root, whom the kernel exempts).
+    limits = dataclasses.replace(FAST, max_threads=64)
+    policy = SandboxedPolicy(f"{HOSTILE}:many_threads", *spaces, limits)
+    try:
+        with pytest.raises(PolicyCrash, match="can't start new thread"):
+            policy.reset()
     finally:
         policy.close()
 

@@ -38,9 +38,9 @@ hooks a policy could step around with ctypes or a fresh interpreter:
 * resource limits set in the child before it imports the policy:
   ``RLIMIT_AS`` (memory, default 2 GiB: importing torch alone maps ~1 GiB of
   address space), ``RLIMIT_CPU``, ``RLIMIT_NOFILE``, ``RLIMIT_FSIZE`` (largest
-  file it may write), ``RLIMIT_NPROC`` (threads; the kernel does not apply it
-  to a scorer running as root, where the seccomp rule bounds processes) and no
-  core dumps.
+  file it may write), ``RLIMIT_NPROC`` (threads: the kernel counts them per
+  user, and the policy's user is never root, whom it exempts; in a user
+  namespace the count is the sandbox's own) and no core dumps.
 
 What was applied is returned by :attr:`SandboxedPolicy.isolation` and goes
 into the record. Where ``bwrap`` is missing or cannot create the namespaces,

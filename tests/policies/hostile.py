@@ -234,3 +234,14 @@ def daemons(observation_space, action_space):
 def hang_in_factory(observation_space, action_space):
     while True:
         time.sleep(3600)
+
+
+def many_threads(observation_space, action_space):
+    """Starts 300 threads in its factory: more than the sandbox's thread limit."""
+    import threading
+
+    threading.stack_size(65536)
+    stop = threading.Event()
+    for _ in range(300):
+        threading.Thread(target=stop.wait, daemon=True).start()
+    return _Base(observation_space, action_space)
