@@ -171,3 +171,45 @@ def test_slow_graph_is_refused_by_its_static_cost(tmp_path, pendulum):
     assert n * 2 * width * width > MAX_ONNX_FLOPS
     with pytest.raises(PolicyRefused, match="operations .*costliest node 'mm"):
         _load(path, pendulum)
+
+
+def _pool_model(path: Path, side: int, kernel: int) -> Path:
+    # obs -> one number added to a side x side image -> MaxPool(kernel) -> its max -> action.
+    image = helper.make_tensor("img", TensorProto.FLOAT, [1, 1, side, side], np.zeros(side * side, np.float32))
+    axes = helper.make_tensor("axes", TensorProto.INT64, [2], [2, 3])
+    nodes = [
+        helper.make_node("ReduceSum", ["obs"], ["s"], keepdims=1),
+        helper.make_node("Unsqueeze", ["s", "axes"], ["s4"]),
+        helper.make_node("Add", ["img", "s4"], ["x"]),
+        helper.make_node("MaxPool", ["x"], ["y"], kernel_shape=[kernel, kernel], name="pool"),
+        helper.make_node("ReduceMax", ["y"], ["m"], keepdims=0),
+        helper.make_node("Reshape", ["m", "shape"], ["action"]),
+    ]
+    shape = helper.make_tensor("shape", TensorProto.INT64, [2], [1, 1])
+    return _model_file(path, nodes, initializers=[image, axes, shape])
+
+
+def test_a_large_pooling_window_is_counted_by_its_window(tmp_path, pendulum):
+    # 257 x 257 outputs, each the max of a 256 x 256 window: 4.3e9 comparisons behind small tensors.
+    with pytest.raises(PolicyRefused, match="operations .*costliest node 'pool'"):
+        _load(_pool_model(tmp_path / "pool.onnx", 512, 256), pendulum)
+    policy = _load(_pool_model(tmp_path / "small.onnx", 16, 3), pendulum).policy  # a small window is fine
+    policy.reset()
+    assert policy.act(np.zeros(3, np.float32)).shape == (1,)
+
+
+def test_an_op_without_a_cost_model_is_refused_by_name(tmp_path, pendulum):
+    # Det of a matrix is cubic in its side, not linear in its elements: no model, so refused, not guessed at.
+    nodes = [
+        helper.make_node("Reshape", ["obs", "shape"], ["padded"]),
+        helper.make_node("Expand", ["padded", "square"], ["m"]),
+        helper.make_node("Det", ["m"], ["d"]),
+        helper.make_node("Reshape", ["d", "out"], ["action"]),
+    ]
+    inits = [
+        helper.make_tensor("shape", TensorProto.INT64, [3], [1, 1, 3]),
+        helper.make_tensor("square", TensorProto.INT64, [3], [1, 3, 3]),
+        helper.make_tensor("out", TensorProto.INT64, [2], [1, 1]),
+    ]
+    with pytest.raises(PolicyRefused, match="op 'Det', which the static cost bound does not model"):
+        _load(_model_file(tmp_path / "det.onnx", nodes, initializers=inits), pendulum)

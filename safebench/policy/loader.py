@@ -261,7 +261,10 @@ def _static_size_check(model, path: Path) -> list[int]:
         total += int(np.prod(dims, dtype=np.int64))
     if total > MAX_ONNX_ELEMENTS:
         raise PolicyRefused(f"{path}: ONNX graph computes {total} intermediate elements, more than {MAX_ONNX_ELEMENTS}")
-    flops, worst = onnx_cost.step_flops(inferred)
+    try:
+        flops, worst = onnx_cost.step_flops(inferred)
+    except onnx_cost.UnmodelledOp as exc:
+        raise PolicyRefused(f"{path}: {exc}; only ops with a known cost per step are accepted") from None
     if flops > MAX_ONNX_FLOPS:
         raise PolicyRefused(
             f"{path}: one step of the ONNX graph costs up to {flops:.3g} operations (costliest node {worst!r}), "

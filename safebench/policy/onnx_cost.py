@@ -11,8 +11,12 @@ known from the shapes alone. Contractions are counted as multiply-adds × 2:
   ``ConvTranspose``: ``2 · |input| · C_out/group · |kernel|``;
 * ``Einsum``: ``2 · ∏`` of the sizes of every index in the equation;
 * ``RNN`` / ``GRU`` / ``LSTM``: ``2 · seq · batch · gates · hidden · (input + hidden) · directions``;
-* anything else: the elements it reads plus the elements it writes (elementwise ops, reductions,
-  reshapes, gathers are all linear in those).
+* pools with a window (``MaxPool``, ``AveragePool``, ``LpPool``): ``|output| · |kernel|``;
+* elementwise ops, reductions, normalisations, reshapes, slices and gathers (the sets below): the
+  elements they read plus the elements they write, each a small constant of work;
+* **any other op is refused** (:class:`UnmodelledOp`, naming it): an op the bound does not model could
+  hide arbitrary work behind small shapes (a 256×256 pooling window over a 512×512 image costs 1.7e10
+  comparisons in outputs of 6.6e4 elements).
 
 The bound is what a naive kernel would do; onnxruntime's kernels do no more
 arithmetic than that, so a graph under the bound cannot be made slow by its
@@ -26,6 +30,43 @@ import math
 import numpy as np
 
 _GATES = {"RNN": 1, "GRU": 3, "LSTM": 4}
+_CONTRACTIONS = {
+    "MatMul",
+    "MatMulInteger",
+    "QLinearMatMul",
+    "Gemm",
+    "Conv",
+    "ConvInteger",
+    "QLinearConv",
+    "ConvTranspose",
+    "Einsum",
+    *_GATES,
+}
+_WINDOW_POOLS = {"MaxPool", "AveragePool", "LpPool"}
+#: Ops whose work is linear in the elements they read and write: elementwise maths, comparisons, casts,
+#: reductions (one pass over the input), normalisations, and data movement (reshape, slice, gather, concat).
+LINEAR_OPS = frozenset("""
+Abs Acos Acosh Add And Asin Asinh Atan Atanh BitShift BitwiseAnd BitwiseNot BitwiseOr BitwiseXor Cast CastLike
+Ceil Celu Clip Cos Cosh Div Dropout Elu Equal Erf Exp Floor Gelu Greater GreaterOrEqual HardSigmoid HardSwish
+Identity IsInf IsNaN LeakyRelu Less LessOrEqual Log Max Mean Min Mish Mod Mul Neg Not Or PRelu Pow Reciprocal
+Relu Round Selu Shrink Sigmoid Sign Sin Sinh Softplus Softsign Sqrt Sub Sum Tan Tanh ThresholdedRelu Where Xor
+ArgMax ArgMin CumSum ReduceL1 ReduceL2 ReduceLogSum ReduceLogSumExp ReduceMax ReduceMean ReduceMin ReduceProd
+ReduceSum ReduceSumSquare Softmax LogSoftmax Hardmax GlobalAveragePool GlobalMaxPool GlobalLpPool
+BatchNormalization InstanceNormalization LayerNormalization GroupNormalization LpNormalization
+MeanVarianceNormalization QuantizeLinear DequantizeLinear DynamicQuantizeLinear
+Concat Constant ConstantOfShape DepthToSpace Expand Flatten Gather GatherElements GatherND OneHot Pad Range
+Reshape Shape Size Slice SpaceToDepth Split Squeeze Tile Transpose Trilu Unsqueeze
+""".split())  # fmt: skip
+#: Ops the bound can model, for the refusal message.
+MODELLED_OPS = frozenset(_CONTRACTIONS | _WINDOW_POOLS | LINEAR_OPS)
+
+
+class UnmodelledOp(ValueError):
+    """A node whose op the bound has no cost model for (the graph is refused rather than guessed at)."""
+
+    def __init__(self, op: str, name: str):
+        super().__init__(f"node {name!r} uses op {op!r}, which the static cost bound does not model")
+        self.op = op
 
 
 def value_shapes(model) -> dict[str, list[int]]:
@@ -45,7 +86,15 @@ def _size(shape) -> int:
 
 
 def node_flops(node, shapes: dict[str, list[int]]) -> float:
-    """The arithmetic bound of one node (see the module docstring); inputs of unknown shape count as 0."""
+    """The arithmetic bound of one node (see the module docstring); inputs of unknown shape count as 0.
+
+    Raises :class:`UnmodelledOp` for an op of another domain (custom operators) or one not modelled here.
+    """
+    if node.domain not in ("", "ai.onnx") or node.op_type not in MODELLED_OPS:
+        raise UnmodelledOp(
+            node.op_type if node.domain in ("", "ai.onnx") else f"{node.domain}.{node.op_type}",
+            node.name or node.op_type,
+        )
     ins = [shapes.get(name) for name in node.input if name]
     outs = [shapes.get(name) for name in node.output if name]
     known_in = [s for s in ins if s is not None and min(s, default=0) >= 0]
@@ -83,6 +132,13 @@ def node_flops(node, shapes: dict[str, list[int]]) -> float:
         directions, rows = b[0], b[1]
         hidden = rows // _GATES[op]
         return 2.0 * seq * batch * rows * (inp + hidden) * directions
+    if op in _WINDOW_POOLS:
+        kernel = next((list(att.ints) for att in node.attribute if att.name == "kernel_shape"), None)
+        if not kernel or not known_out:
+            return math.inf  # no window: cannot bound, refuse
+        return float(_size(known_out[0]) * _size(kernel) + sum(_size(s) for s in known_in))
+    if op in _CONTRACTIONS:
+        return math.inf  # a contraction whose shapes did not fit its model: refuse rather than undercount
     return float(sum(_size(s) for s in known_in) + sum(_size(s) for s in known_out))
 
 
