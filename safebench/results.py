@@ -53,7 +53,10 @@ refused, each with a ``RecordError`` that names the file. Schema 1 records
 ``_unsigned``: still read and shown, checked for consistency but not for a
 digest. A record is then checked as :mod:`safebench.integrity` describes:
 bounded size (:data:`MAX_RECORD_BYTES`) and depth, finite numbers, its digest,
-its own consistency and its file name; one that fails is a ``RecordError``
+its own consistency, its name (the one its task hash, policy hash, seeds and
+suite version give) and its file name; a file carrying a ``_``-prefixed key
+(reserved for what readers add in memory) or a schema-1 record carrying a
+digest is refused as tampered; one that fails is a ``RecordError``
 (``RecordTampered`` for an edited one), so a report skips it with a named
 warning. :func:`existing_record` is how a job finds its record on resume: a
 corrupt or tampered file is moved aside (``.<name>.json.corrupt-<random>``)
@@ -395,6 +398,10 @@ def validate_record(record: Any, where: Any = "<record>") -> dict[str, Any]:
         raise RecordError(
             f"{where}: schema version {version} is newer than this safebench reads ({SCHEMA_VERSION}); upgrade safebench"
         )
+    if version == 1 and "digest" in record:
+        # Schema 1 never had a digest: a record that carries one and claims schema 1 was downgraded to skip it.
+        raise RecordTampered(f"{where}: tampered: a schema-{version} record with a digest (downgraded)")
+    migrated = version < SCHEMA_VERSION
     while version < SCHEMA_VERSION:
         if version not in MIGRATIONS:
             raise RecordError(
@@ -427,18 +434,39 @@ def validate_record(record: Any, where: Any = "<record>") -> dict[str, Any]:
         raise RecordError(f"{where}: training must be null or an object")
     try:
         integrity.check_numbers({k: v for k, v in record.items() if not k.startswith("_")}, "record")
-        if not record.get("_unsigned"):
+        # Unsigned only where this call migrated it from schema 1, or for a record such a call returned (the
+        # ``_unsigned`` mark of a record in memory: read_record refuses a file that carries one itself).
+        unsigned = migrated or (record.get("_unsigned") is True and record.get("digest") is None)
+        if not unsigned:
             digest = record.get("digest")
             if not isinstance(digest, str):
                 raise integrity.RecordTampered("it has no digest")
             if digest != integrity.record_digest(record):
                 raise integrity.RecordTampered("its content does not match its digest (edited after it was written)")
         integrity.check_consistency(record)
+        _check_name(record)
     except integrity.RecordTampered as exc:
         raise RecordTampered(f"{where}: tampered: {exc}") from None
     except integrity.IntegrityError as exc:
         raise RecordError(f"{where}: out of range: {exc}") from None
     return record
+
+
+def _check_name(record: Mapping[str, Any]) -> None:
+    """The record's name is the one its identity gives (task hash, policy hash, seeds, suite version).
+
+    Every writer names a record so (:func:`build_record`; a trained job's policy hash is that of its job),
+    so a record whose identity was edited, or a copy presented as another job, does not match.
+    """
+    suite = record["provenance"].get("suite_version") if isinstance(record["provenance"], Mapping) else None
+    try:
+        expected = record_name(record["task"]["hash"], record["policy"]["hash"], record["seeds"], suite)
+    except RecordError as exc:
+        raise integrity.RecordTampered(f"its identity cannot be named ({exc})") from None
+    if record["name"] != expected:
+        raise integrity.RecordTampered(
+            f"its name {record['name']!r} is not the one its task, policy, seeds and suite version give ({expected})"
+        )
 
 
 def _reject_constant(token: str) -> Any:
@@ -464,6 +492,10 @@ def read_record(path: str | os.PathLike) -> dict[str, Any]:
         raise RecordError(f"{path}: corrupt JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from exc
     except (ValueError, RecursionError) as exc:  # NaN/Infinity, or an integer of more digits than Python parses
         raise RecordError(f"{path}: out of range: {str(exc)[:120]}") from exc
+    reserved = sorted(k for k in record if isinstance(k, str) and k.startswith("_")) if isinstance(record, dict) else []
+    if reserved:
+        # ``_`` keys are what readers add in memory (``_path``, ``_unsigned``); a file never carries them.
+        raise RecordTampered(f"{path}: tampered: it carries the reader-only key(s) {reserved}")
     record = validate_record(record, path)
     if isinstance(record.get("name"), str) and record["name"] != path.stem:
         raise RecordTampered(f"{path}: tampered: a copy of record {record['name']} under another name")

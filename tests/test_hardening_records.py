@@ -116,6 +116,35 @@ def test_schema_1_records_read_as_unsigned_and_are_still_checked(record_file):
         results.read_record(record_file)
 
 
+@pytest.mark.parametrize("key", ["_unsigned", "_path"])
+def test_a_record_file_carrying_a_reader_only_key_is_tampered(record_file, key):
+    # ``_unsigned`` would make the reader skip the digest of an edited record.
+    _edit(record_file, lambda r: (r["policy"].update(agent="forged"), r.update({key: True})))
+    with pytest.raises(results.RecordTampered, match="reader-only key"):
+        results.read_record(record_file)
+
+
+def test_a_record_downgraded_to_schema_1_with_its_digest_is_tampered(record_file):
+    _edit(record_file, lambda r: (r["policy"].update(agent="forged"), r.update(schema_version=1)))
+    with pytest.raises(results.RecordTampered, match="downgraded"):
+        results.read_record(record_file)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda r: r["seeds"].update(root=r["seeds"]["root"] + 1),
+        lambda r: r["policy"].update(hash="0" * 64),
+        lambda r: r["provenance"].update(suite_version="9.9.9"),
+    ],
+    ids=["seeds", "policy-hash", "suite-version"],
+)
+def test_a_record_whose_identity_was_edited_is_tampered_even_resigned(record_file, change):
+    _edit(record_file, change, resign=True)
+    with pytest.raises(results.RecordTampered, match="is not the one its task, policy, seeds"):
+        results.read_record(record_file)
+
+
 def test_score_into_a_folder_with_a_corrupt_same_named_record_scores_again(record_file):
     good = record_file.read_bytes()
     record_file.write_bytes(good[:100])

@@ -209,7 +209,9 @@ def _writer(directory, big_record):
     # Write records with fresh names as fast as possible until killed.
     i = 0
     while True:
-        rec = dict(big_record, name=f"{i:024x}")
+        seeds = dict(big_record["seeds"], root=i)  # another job, named as the writer names it
+        name = results.record_name(big_record["task"]["hash"], big_record["policy"]["hash"], seeds)
+        rec = dict(big_record, seeds=seeds, name=name)
         results.write_record(directory, rec)
         i += 1
 
@@ -232,7 +234,7 @@ def test_kill_during_writes_never_leaves_a_partial_record(tmp_path):
         assert proc.exitcode == -signal.SIGKILL
         for path in tmp_path.glob("*.json"):
             assert results.read_record(path)["name"] == path.stem  # complete, valid JSON
-        # Move finished records aside so each trial's writer starts at name 0 again.
+        # Move finished records aside so each trial's writer starts at its first name again.
         sub = tmp_path / f"trial{trial}"
         sub.mkdir()
         for path in tmp_path.glob("*.json"):
