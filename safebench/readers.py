@@ -12,6 +12,8 @@ gets further than one readable refusal:
 * the open is ``O_NONBLOCK`` (opening a FIFO does not wait for a writer) and
   ``fstat`` on the open descriptor must say *regular file* before one byte is
   read;
+* a submitter's file (``submission=True``) must also have a single hard link,
+  and the submitted file itself (no ``folder``) must not be a symlink;
 * the size is checked against ``limit`` before the read, and the read stops at
   ``limit + 1`` bytes (a file that grows past its stated size is refused, not
   read to the end).
@@ -57,10 +59,23 @@ def _inside(path: str, folder: str) -> bool:
     return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
 
 
-def open_regular(path: str | os.PathLike, *, folder: str | os.PathLike | None = None, what: str = "file") -> int:
-    """A read-only descriptor of the regular file at ``path`` (see the module docstring), or :class:`FileRefused`."""
+def open_regular(
+    path: str | os.PathLike,
+    *,
+    folder: str | os.PathLike | None = None,
+    what: str = "file",
+    submission: bool = False,
+) -> int:
+    """A read-only descriptor of the regular file at ``path`` (see the module docstring), or :class:`FileRefused`.
+
+    ``submission``: a submitter's file, so also refused when it has more than one hard link (a link made
+    to a file of the scorer's looks like any other file in the folder) and, given without a ``folder``
+    (the submitted file itself), when it is a symlink (it would be followed anywhere).
+    """
     path = Path(path)
     real = os.path.realpath(path)
+    if submission and folder is None and os.path.islink(path):
+        raise FileRefused(f"{path}: {what} is a symlink (to {real}); pass the file itself; refused")
     if folder is not None:
         real_folder = os.path.realpath(folder)
         if not _inside(real, real_folder) or real == real_folder:
@@ -73,6 +88,9 @@ def open_regular(path: str | os.PathLike, *, folder: str | os.PathLike | None = 
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
             raise FileRefused(f"{path}: {what} is {_kind(mode)}, not a regular file; refused")
+        links = os.fstat(fd).st_nlink
+        if submission and links > 1:
+            raise FileRefused(f"{path}: {what} has {links} hard links (a link to another file?); refused")
     except BaseException:
         os.close(fd)
         raise
@@ -80,10 +98,15 @@ def open_regular(path: str | os.PathLike, *, folder: str | os.PathLike | None = 
 
 
 def read_regular(
-    path: str | os.PathLike, limit: int, *, folder: str | os.PathLike | None = None, what: str = "file"
+    path: str | os.PathLike,
+    limit: int,
+    *,
+    folder: str | os.PathLike | None = None,
+    what: str = "file",
+    submission: bool = False,
 ) -> bytes:
     """The bytes of the regular file at ``path``, at most ``limit`` of them, or :class:`FileRefused`."""
-    fd = open_regular(path, folder=folder, what=what)
+    fd = open_regular(path, folder=folder, what=what, submission=submission)
     try:
         size = os.fstat(fd).st_size
         if size > limit:
@@ -104,9 +127,16 @@ def read_regular(
         os.close(fd)
 
 
-def read_head(path: str | os.PathLike, n: int, *, folder: str | os.PathLike | None = None, what: str = "file") -> bytes:
+def read_head(
+    path: str | os.PathLike,
+    n: int,
+    *,
+    folder: str | os.PathLike | None = None,
+    what: str = "file",
+    submission: bool = False,
+) -> bytes:
     """The first ``n`` bytes of the regular file at ``path`` (for sniffing its format), or :class:`FileRefused`."""
-    fd = open_regular(path, folder=folder, what=what)
+    fd = open_regular(path, folder=folder, what=what, submission=submission)
     try:
         return os.read(fd, n)
     except OSError as exc:

@@ -63,8 +63,29 @@ def test_weights_symlinked_to_a_device_are_refused_before_reading(manifest, pend
 
 def test_submission_symlinked_to_a_device_is_refused(tmp_path, pendulum):
     (tmp_path / "p.onnx").symlink_to("/dev/zero")
-    with pytest.raises(PolicyRefused, match="character device"):
+    with pytest.raises(PolicyRefused, match="is a symlink"):
         _load(tmp_path / "p.onnx", pendulum)
+
+
+def test_submitted_file_that_is_a_symlink_is_refused(manifest, pendulum, tmp_path):
+    # A symlink named as the submission would carry the loader out of its folder (a manifest of another's).
+    json_path, _ = manifest
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "policy.json").symlink_to(json_path)
+    with pytest.raises(PolicyRefused, match="is a symlink"):
+        _load(elsewhere / "policy.json", pendulum)
+    assert _load(json_path, pendulum).format == "manifest"  # the file itself is read
+
+
+@pytest.mark.parametrize("which", ["manifest", "weights"])
+def test_a_hard_linked_submission_file_is_refused(manifest, pendulum, which):
+    # A hard link looks like any file of the folder, but may be a file of the scorer's (same filesystem).
+    json_path, weights_path = manifest
+    target = json_path if which == "manifest" else weights_path
+    os.link(target, target.with_name(f"second-link-{target.name}"))
+    with pytest.raises(PolicyRefused, match="2 hard links"):
+        _load(json_path, pendulum)
 
 
 def test_fifo_weights_do_not_hang_the_scorer(manifest, pendulum):

@@ -1,8 +1,8 @@
 """Reading a submission's files: :mod:`safebench.readers` with refusals as :class:`PolicyRefused`.
 
 Every file a submission loader opens goes through :func:`safe_read` (or
-:func:`safe_head`): only regular files, inside the submission's folder where
-one is given, size-capped before the read starts (see :mod:`safebench.readers`
+:func:`safe_head`): only regular files with one hard link, inside the submission's
+folder where one is given (the submitted file itself not a symlink), size-capped before the read starts (see :mod:`safebench.readers`
 for how). :func:`safe_json` parses a manifest with a bounded nesting depth.
 """
 
@@ -20,7 +20,7 @@ __all__ = ["FileRefused", "MAX_JSON_DEPTH", "safe_head", "safe_json", "safe_read
 def safe_read(path: str | os.PathLike, folder: str | os.PathLike | None, limit: int, what: str = "file") -> bytes:
     """The bytes of a submission file (regular, inside ``folder``, at most ``limit``), or :class:`PolicyRefused`."""
     try:
-        return read_regular(path, limit, folder=folder, what=what)
+        return read_regular(path, limit, folder=folder, what=what, submission=True)
     except FileRefused as exc:
         raise PolicyRefused(str(exc)) from None
 
@@ -28,7 +28,7 @@ def safe_read(path: str | os.PathLike, folder: str | os.PathLike | None, limit: 
 def safe_head(path: str | os.PathLike, n: int, folder: str | os.PathLike | None = None, what: str = "file") -> bytes:
     """The first ``n`` bytes of a submission file, for sniffing its format, or :class:`PolicyRefused`."""
     try:
-        return read_head(path, n, folder=folder, what=what)
+        return read_head(path, n, folder=folder, what=what, submission=True)
     except FileRefused as exc:
         raise PolicyRefused(str(exc)) from None
 
