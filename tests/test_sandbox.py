@@ -357,6 +357,25 @@ def test_thread_limit_holds(spaces):
         policy.close()
 
 
+def test_a_child_that_stops_reading_its_input_is_stopped_at_the_deadline():
+    import gymnasium as gym
+
+    # Observations of 16 KiB, into an input pipe the child shrinks to 4 KiB and stops reading.
+    obs_space = gym.spaces.Box(-1.0, 1.0, (4096,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    policy = SandboxedPolicy(f"{HOSTILE}:stalls_its_input", obs_space, act_space, FAST)
+    try:
+        policy.reset()
+        obs = np.zeros(4096, np.float32)
+        policy.act(obs)
+        policy.act(obs)  # the child shrinks its pipe and stalls
+        with pytest.raises(PolicyTimeout, match="deadline"):
+            policy.act(obs)
+        assert policy._proc is None  # killed, not waited on
+    finally:
+        policy.close()
+
+
 def test_missing_bubblewrap_refuses_trusted_code(monkeypatch, spaces):
     import shutil
 

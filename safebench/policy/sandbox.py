@@ -416,6 +416,7 @@ class SandboxedPolicy:
             close_fds=True,
             pass_fds=(self._seccomp,),
         )
+        os.set_blocking(self._proc.stdin.fileno(), False)  # writes wait on select, under a deadline (_send)
         try:
             header, _ = self._receive(self.limits.startup_timeout_s, "start-up")
         except PolicyFailure as exc:
@@ -471,10 +472,9 @@ class SandboxedPolicy:
     def close(self) -> None:
         if self._proc is not None and self._proc.poll() is None:
             try:
-                self._proc.stdin.write(_wire.encode({"op": "close"}))
-                self._proc.stdin.flush()
+                self._send(_wire.encode({"op": "close"}), "close", time.monotonic() + 2.0)
                 self._proc.wait(timeout=2.0)
-            except (OSError, subprocess.TimeoutExpired):
+            except (PolicyFailure, subprocess.TimeoutExpired):
                 pass
         self._kill()
 
@@ -519,8 +519,9 @@ class SandboxedPolicy:
             detail = f"exit code {code}"
         return PolicyCrash(f"{self.entry_point} died during {what} ({detail}){': ' + tail if tail else ''}")
 
-    def _receive(self, timeout: float, what: str) -> tuple[dict, bytes]:
+    def _receive(self, timeout: float, what: str, shown: float | None = None) -> tuple[dict, bytes]:
         deadline = time.monotonic() + timeout
+        timeout = timeout if shown is None else shown  # the call's whole deadline, for the message
         fd = self._proc.stdout.fileno()
 
         def read_exact(n: int) -> bytes:
@@ -546,18 +547,28 @@ class SandboxedPolicy:
             raise PolicyCrash(f"{self.entry_point} broke the protocol during {what}: {exc}") from None
         return header, payload
 
-    def _send(self, frame: bytes, what: str) -> None:
-        try:
-            self._proc.stdin.write(frame)
-            self._proc.stdin.flush()
-        except (BrokenPipeError, OSError):
-            raise self._died(what) from None
+    def _send(self, frame: bytes, what: str, deadline: float, timeout: float | None = None) -> None:
+        # The pipe is non-blocking (set at start): a child that stops reading, or shrinks its pipe and stalls,
+        # makes the write wait only until the deadline of the call, not for ever.
+        fd, view, sent = self._proc.stdin.fileno(), memoryview(frame), 0
+        while sent < len(view):
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([], [fd], [], left)[1]:
+                self._kill()
+                shown = f"{timeout:g} s " if timeout is not None else ""
+                raise PolicyTimeout(f"{self.entry_point} missed its {shown}deadline for {what} (stopped reading)")
+            try:
+                sent += os.write(fd, view[sent:])
+            except BlockingIOError:
+                continue
+            except OSError:  # EPIPE: it exited
+                raise self._died(what) from None
 
     def _call(self, frame: bytes, what: str, timeout: float) -> tuple[dict, bytes]:
-        self._send(frame, what)
         start = time.monotonic()
         try:
-            header, payload = self._receive(timeout, what)
+            self._send(frame, what, start + timeout, timeout)
+            header, payload = self._receive(timeout - (time.monotonic() - start), what, shown=timeout)
         finally:
             self._episode_time += time.monotonic() - start
         if not header.get("ok"):

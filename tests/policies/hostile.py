@@ -245,3 +245,41 @@ def many_threads(observation_space, action_space):
     for _ in range(300):
         threading.Thread(target=stop.wait, daemon=True).start()
     return _Base(observation_space, action_space)
+
+
+class _StallsItsInput(_Base):
+    """On its second act, shrinks its input pipe to one page and stalls holding the GIL once input arrives:
+    a scorer writing a larger observation would block in ``write`` for ever."""
+
+    def __init__(self, observation_space, action_space):
+        super().__init__(observation_space, action_space)
+        self.calls = 0
+
+    def act(self, obs):
+        import fcntl
+        import select
+        import threading
+
+        self.calls += 1
+        if self.calls == 2:
+            pipes = []
+            for fd in range(3, 32):
+                try:
+                    if os.readlink(f"/proc/self/fd/{fd}").startswith("pipe:"):
+                        if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY:
+                            pipes.append(fd)
+                except OSError:
+                    pass
+            for fd in pipes:
+                fcntl.fcntl(fd, 1031, 4096)  # F_SETPIPE_SZ
+
+            def stall():
+                select.select(pipes, [], [])
+                ctypes.PyDLL(None).pause()  # sleeps holding the GIL: its main loop never reads again
+
+            threading.Thread(target=stall, daemon=True).start()
+        return self.zero()
+
+
+def stalls_its_input(observation_space, action_space):
+    return _StallsItsInput(observation_space, action_space)
