@@ -273,7 +273,7 @@ def test_policy_never_runs_as_the_hosts_root(spaces):
     if os.geteuid() != 0:
         assert uids == [os.getuid()] * 4  # an ordinary user's scorer runs it as that user
     else:
-        assert any(s.startswith("uid=") and "unprivileged" in s for s in policy.isolation)
+        assert "user=unprivileged" in policy.isolation
 
 
 def test_unreadable_submission_folder_is_refused_when_root(tmp_path, spaces):

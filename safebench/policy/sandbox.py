@@ -429,7 +429,8 @@ class SandboxedPolicy:
         namespaces = (
             "namespaces(pid,net,ipc,uts,cgroup)" if self._uid is not None else "namespaces(user,pid,net,ipc,uts,cgroup)"
         )
-        user = f"uid={self._uid}(unprivileged)" if self._uid is not None else f"uid={os.getuid()}(scorer's)"
+        # Which kind of user, not its number: the uid varies with the scorer's pid, and this goes into records.
+        user = "user=unprivileged" if self._uid is not None else "user=scorer"
         sandbox = [
             f"bwrap:{namespaces}",
             user,
