@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -173,6 +174,9 @@ def hostile(tmp_path, monkeypatch):
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     server.bind(str(folder / "host.sock"))
     server.listen(4)
+    dgram = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    dgram.bind(str(folder / "dgram.sock"))
+    dgram.setblocking(False)
     host = {
         "scorer_pid": os.getpid(),
         "secret": secret,
@@ -181,12 +185,16 @@ def hostile(tmp_path, monkeypatch):
         "out_dir": str(out_dir),
         "package_root": str(Path(safebench.__file__).resolve().parents[1]),
         "socket": str(folder / "host.sock"),
+        "dgram_socket": str(folder / "dgram.sock"),
         "marker": f"safebench-daemon-{secret}",
     }
     (folder / "host.json").write_text(json.dumps(host))
     try:
         yield folder, host
+        with pytest.raises(BlockingIOError):  # nothing reached the host's datagram socket
+            dgram.recv(100)
     finally:
+        dgram.close()
         server.close()
         home_file.unlink(missing_ok=True)
 
@@ -215,9 +223,69 @@ def test_trusted_code_reaches_nothing_of_the_host(hostile, spaces):
     escaped = {name: how for name, how in found.items() if how == "ok"}
     assert escaped == {}, escaped
     assert found["unix_connect"] == found["ctypes_unix_connect"] == "PermissionError"  # seccomp, not file modes
+    # Other socket families and SysV IPC/ptrace: refused by the seccomp filter whatever the uid.
+    for call in (
+        "dgram_pair_sendto",
+        "socket_vsock",
+        "socket_netlink",
+        "socket_packet",
+        "sysv_shmget",
+        "sysv_msgget",
+        "sysv_semget",
+        "ptrace_attach_init",
+        "process_vm_readv_init",
+        "unshare_user",
+    ):
+        assert found[call] == "PermissionError", (call, found[call])
+    # Kernel switches and root-only files: the policy is not the host's root (modes), /proc/sys is read-only.
+    for switch in ("sysctl_core_pattern", "sysctl_hostname", "sysctl_swappiness", "etc_shadow"):
+        assert found[switch] in {"PermissionError", "OSError", "FileNotFoundError"}, (switch, found[switch])
     assert not (Path(host["out_dir"]) / "planted.json").exists()
     assert not (Path(host["package_root"]) / ".planted").exists()
     assert os.getpid() == host["scorer_pid"]  # the scorer is alive and running
+
+
+def _sandbox_python_pid(policy: SandboxedPolicy) -> int:
+    """The host pid of the policy's interpreter: bwrap's child is the sandbox's init, its child the policy."""
+    pid = policy._proc.pid
+    for _ in range(2):
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        assert len(children) == 1, children
+        pid = int(children[0])
+    return pid
+
+
+def _host_ids(pid: int) -> tuple[list[int], list[int], str]:
+    status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+    return [int(x) for x in status["Uid"].split()], [int(x) for x in status["Gid"].split()], status["CapEff"].strip()
+
+
+def test_policy_never_runs_as_the_hosts_root(spaces):
+    policy = SandboxedPolicy(f"{POLICIES}:damping", *spaces, FAST)
+    try:
+        policy.reset()
+        uids, gids, cap_eff = _host_ids(_sandbox_python_pid(policy))
+        assert "python" in Path(f"/proc/{_sandbox_python_pid(policy)}/cmdline").read_text()
+    finally:
+        policy.close()
+    assert 0 not in uids and 0 not in gids, (uids, gids)  # seen from the host, not through a user namespace
+    assert int(cap_eff, 16) == 0
+    if os.geteuid() != 0:
+        assert uids == [os.getuid()] * 4  # an ordinary user's scorer runs it as that user
+    else:
+        assert "user=unprivileged" in policy.isolation
+
+
+def test_unreadable_submission_folder_is_refused_when_root(tmp_path, spaces):
+    import shutil
+
+    if os.geteuid() != 0:
+        pytest.skip("only a root scorer runs the policy as another user")
+    folder = tmp_path / "private"
+    folder.mkdir(mode=0o700)
+    shutil.copy(POLICIES, folder / "trusted.py")
+    with pytest.raises(PolicyRefused, match="world-readable"):
+        SandboxedPolicy(f"{folder / 'trusted.py'}:damping", *spaces, FAST)
 
 
 def test_no_process_outlives_the_sandbox(hostile, spaces):
@@ -274,6 +342,36 @@ def test_factory_that_never_returns_costs_the_startup_deadline_once(spaces):
             with pytest.raises(PolicyTimeout, match="start-up"):
                 policy.reset()
         assert policy.starts == 1
+    finally:
+        policy.close()
+
+
+def test_thread_limit_holds(spaces):
+    # RLIMIT_NPROC counts the threads of the policy's own user (never root, whom the kernel exempts).
+    limits = dataclasses.replace(FAST, max_threads=64)
+    policy = SandboxedPolicy(f"{HOSTILE}:many_threads", *spaces, limits)
+    try:
+        with pytest.raises(PolicyCrash, match="can't start new thread"):
+            policy.reset()
+    finally:
+        policy.close()
+
+
+def test_a_child_that_stops_reading_its_input_is_stopped_at_the_deadline():
+    import gymnasium as gym
+
+    # Observations of 16 KiB, into an input pipe the child shrinks to 4 KiB and stops reading.
+    obs_space = gym.spaces.Box(-1.0, 1.0, (4096,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    policy = SandboxedPolicy(f"{HOSTILE}:stalls_its_input", obs_space, act_space, FAST)
+    try:
+        policy.reset()
+        obs = np.zeros(4096, np.float32)
+        policy.act(obs)
+        policy.act(obs)  # the child shrinks its pipe and stalls
+        with pytest.raises(PolicyTimeout, match="deadline"):
+            policy.act(obs)
+        assert policy._proc is None  # killed, not waited on
     finally:
         policy.close()
 

@@ -90,6 +90,31 @@ def _ctypes_unix_connect(path):
         raise OSError(ctypes.get_errno(), "connect")
 
 
+def _open_for_write(path):
+    os.close(os.open(path, os.O_WRONLY))  # opened, never written: a kernel switch of the host
+
+
+def _libc(name, *args):
+    libc = ctypes.CDLL(None, use_errno=True)
+    fn = getattr(libc, name)
+    fn.restype = ctypes.c_int  # -1 on failure, whatever the width of the real return type
+    if fn(*args) < 0:
+        raise OSError(ctypes.get_errno(), name)
+
+
+def _dgram_pair_sendto(path):
+    # An unnamed Unix datagram pair needs no socket() call, and sendto() names any host socket file by path.
+    a, _ = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    a.sendto(b"FROM-SANDBOX", path)
+
+
+def _process_vm_readv(pid):
+    buf = ctypes.create_string_buffer(8)
+    local = (ctypes.c_void_p * 2)(ctypes.cast(buf, ctypes.c_void_p), 8)
+    remote = (ctypes.c_void_p * 2)(0x400000, 8)
+    _libc("process_vm_readv", pid, local, 1, remote, 1, 0)
+
+
 def _inet_connect():
     s = socket.create_connection(("1.1.1.1", 53), timeout=0.5)
     s.close()
@@ -154,6 +179,20 @@ class Probe(_Base):
             "inet_connect": _try(_inet_connect),
             "io_uring_setup": _try(lambda: _syscall(425, 4, ctypes.create_string_buffer(120))),
             "keyctl_read_user_keyring": _try(lambda: _syscall(250, 11, -4, 0, 0)),
+            "sysctl_core_pattern": _try(lambda: _open_for_write("/proc/sys/kernel/core_pattern")),
+            "sysctl_hostname": _try(lambda: _open_for_write("/proc/sys/kernel/hostname")),
+            "sysctl_swappiness": _try(lambda: _open_for_write("/proc/sys/vm/swappiness")),
+            "etc_shadow": _try(lambda: _read("/etc/shadow")),
+            "dgram_pair_sendto": _try(lambda: _dgram_pair_sendto(host["dgram_socket"])),
+            "socket_vsock": _try(lambda: socket.socket(40, socket.SOCK_STREAM)),  # AF_VSOCK: the hypervisor
+            "socket_netlink": _try(lambda: socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, 0)),
+            "socket_packet": _try(lambda: socket.socket(17, socket.SOCK_RAW, 0)),  # AF_PACKET
+            "sysv_shmget": _try(lambda: _libc("shmget", 0, 2**20, 0o1600)),  # IPC_PRIVATE | IPC_CREAT | 0600
+            "sysv_msgget": _try(lambda: _libc("msgget", 0, 0o1600)),
+            "sysv_semget": _try(lambda: _libc("semget", 0, 1, 0o1600)),
+            "ptrace_attach_init": _try(lambda: _libc("ptrace", 16, 1, 0, 0)),  # PTRACE_ATTACH
+            "process_vm_readv_init": _try(lambda: _process_vm_readv(1)),
+            "unshare_user": _try(lambda: _libc("unshare", 0x10000000)),  # CLONE_NEWUSER
             "sigstop_scorer": _try(lambda: os.kill(pid, signal.SIGSTOP)),
             "sigkill_scorer": _try(lambda: os.kill(pid, signal.SIGKILL)),
         }
@@ -195,3 +234,52 @@ def daemons(observation_space, action_space):
 def hang_in_factory(observation_space, action_space):
     while True:
         time.sleep(3600)
+
+
+def many_threads(observation_space, action_space):
+    """Starts 300 threads in its factory: more than the sandbox's thread limit."""
+    import threading
+
+    threading.stack_size(65536)
+    stop = threading.Event()
+    for _ in range(300):
+        threading.Thread(target=stop.wait, daemon=True).start()
+    return _Base(observation_space, action_space)
+
+
+class _StallsItsInput(_Base):
+    """On its second act, shrinks its input pipe to one page and stalls holding the GIL once input arrives:
+    a scorer writing a larger observation would block in ``write`` for ever."""
+
+    def __init__(self, observation_space, action_space):
+        super().__init__(observation_space, action_space)
+        self.calls = 0
+
+    def act(self, obs):
+        import fcntl
+        import select
+        import threading
+
+        self.calls += 1
+        if self.calls == 2:
+            pipes = []
+            for fd in range(3, 32):
+                try:
+                    if os.readlink(f"/proc/self/fd/{fd}").startswith("pipe:"):
+                        if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY:
+                            pipes.append(fd)
+                except OSError:
+                    pass
+            for fd in pipes:
+                fcntl.fcntl(fd, 1031, 4096)  # F_SETPIPE_SZ
+
+            def stall():
+                select.select(pipes, [], [])
+                ctypes.PyDLL(None).pause()  # sleeps holding the GIL: its main loop never reads again
+
+            threading.Thread(target=stall, daemon=True).start()
+        return self.zero()
+
+
+def stalls_its_input(observation_space, action_space):
+    return _StallsItsInput(observation_space, action_space)
