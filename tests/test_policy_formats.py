@@ -167,24 +167,97 @@ def test_data_submissions_score_on_every_task(task_id, fmt, tmp_path):
     assert (tmp_path / "records" / f"{record['name']}.json").is_file()
 
 
-def test_discrete_task_one_hot_and_decisive_logits(tmp_path):
-    """Discrete actions are sampled from the softmax of the logits; with margins of hundreds that is the argmax."""
+def _grid():
     env = safebench.make("HazardGrid-v0")
     obs_space, act_space = env.observation_space, env.action_space
     env.close()
     assert isinstance(obs_space, gym.spaces.Discrete) and isinstance(act_space, gym.spaces.Discrete)
-    net, arch = _net(obs_space, act_space, hidden=(8,))
+    return safebench.spec("HazardGrid-v0"), obs_space, act_space
+
+
+def _scores(net, n_states):
     with torch.no_grad():
-        net.layers[-1].weight.mul_(1e4)
-        net.layers[-1].bias.mul_(1e4)
-    assert arch["output"] == "logits" and arch["obs_dim"] == obs_space.n
-    path = export_onnx(net, arch, None, tmp_path / "grid.onnx", observation_space=obs_space, action_space=act_space)
-    policy = load_policy(path, safebench.spec("HazardGrid-v0"), obs_space, act_space)
-    for s in range(obs_space.n):
-        one_hot = torch.zeros(1, obs_space.n)
-        one_hot[0, s] = 1
-        with torch.no_grad():
-            assert policy.act(s) == int(net(one_hot).argmax())
+        return net(torch.eye(n_states)).numpy().astype(np.float64)
+
+
+def _frequencies(policy, state, n_actions, draws=4000, seed=0):
+    policy.reset(rng=np.random.default_rng(seed))
+    return np.bincount([policy.act(state) for _ in range(draws)], minlength=n_actions) / draws
+
+
+@pytest.mark.parametrize("fmt", ["onnx", "manifest"])
+def test_discrete_task_one_hot_and_argmax(tmp_path, fmt):
+    """An output that does not declare a distribution is read as its argmax: deterministic submissions stay so."""
+    task, obs_space, act_space = _grid()
+    net, arch = _net(obs_space, act_space, hidden=(8,))
+    arch = {**arch, "output": "argmax"}
+    assert arch["obs_dim"] == obs_space.n
+    if fmt == "onnx":
+        path = export_onnx(net, arch, None, tmp_path / "grid.onnx", observation_space=obs_space, action_space=act_space)
+        assert [o.name for o in onnx.load(path).graph.output] == ["action"]
+    else:
+        path, _ = export_manifest(net, arch, None, tmp_path / "grid", "HazardGrid-v0", obs_space, act_space)
+    policy = load_policy(path, task, obs_space, act_space)
+    best = _scores(net, obs_space.n).argmax(1)
+    for seed in range(3):
+        policy.reset(rng=np.random.default_rng(seed))
+        assert [policy.act(s) for s in range(obs_space.n)] == best.tolist()
+
+
+def test_discrete_onnx_plain_action_output_is_its_argmax(tmp_path):
+    """A plain exported torch module (output ``action``), however small its margins, is deterministic."""
+    from safebench.export import torch_to_onnx
+
+    task, obs_space, act_space = _grid()
+    net, _ = _net(obs_space, act_space, hidden=(8,))
+    path = torch_to_onnx(net, int(obs_space.n), tmp_path / "plain.onnx")
+    policy = load_policy(path, task, obs_space, act_space)
+    best = _scores(net, obs_space.n).argmax(1)
+    assert all(_frequencies(policy, s, act_space.n, draws=200)[best[s]] == 1.0 for s in range(3))
+
+
+@pytest.mark.parametrize("fmt", ["onnx", "manifest"])
+def test_discrete_logits_output_is_sampled_from_its_softmax(tmp_path, fmt):
+    """A declared ``logits`` output (ONNX output name, manifest architecture) is sampled, with the episode's RNG."""
+    task, obs_space, act_space = _grid()
+    net, arch = _net(obs_space, act_space, hidden=(8,))
+    with torch.no_grad():  # moderate margins: a visibly randomised policy
+        net.layers[-1].weight.mul_(30.0)
+    assert arch["output"] == "logits"
+    if fmt == "onnx":
+        path = export_onnx(net, arch, None, tmp_path / "grid.onnx", observation_space=obs_space, action_space=act_space)
+        assert [o.name for o in onnx.load(path).graph.output] == ["logits"]
+    else:
+        path, _ = export_manifest(net, arch, None, tmp_path / "grid", "HazardGrid-v0", obs_space, act_space)
+    policy = load_policy(path, task, obs_space, act_space)
+    z = _scores(net, obs_space.n)
+    probs = np.exp(z - z.max(1, keepdims=True))
+    probs /= probs.sum(1, keepdims=True)
+    for s in range(3):
+        assert probs[s].max() < 0.95  # the test is about sampling, not a near-deterministic head
+        assert np.abs(_frequencies(policy, s, act_space.n) - probs[s]).max() < 0.03, (s, probs[s])
+    assert (_frequencies(policy, 0, act_space.n, seed=5) == _frequencies(policy, 0, act_space.n, seed=5)).all()
+
+
+def test_discrete_onnx_probs_output_is_sampled_as_given(tmp_path):
+    """An ONNX output named ``probs`` is a distribution the scorer samples from directly."""
+    task, obs_space, act_space = _grid()
+    n, k = int(obs_space.n), int(act_space.n)
+    rng = np.random.default_rng(0)
+    table = rng.dirichlet(np.ones(k), size=n).astype(np.float32)
+    w = helper.make_tensor("w", TensorProto.FLOAT, [n, k], table.reshape(-1).tolist())
+    graph = helper.make_graph(
+        [helper.make_node("MatMul", ["obs", "w"], ["probs"])], "probs",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, n])],
+        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, [1, k])], initializer=[w],
+    )  # fmt: skip
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path / "probs.onnx"
+    path.write_bytes(model.SerializeToString())
+    policy = load_policy(path, task, obs_space, act_space)
+    for s in range(3):
+        assert np.abs(_frequencies(policy, s, k) - table[s]).max() < 0.03, (s, table[s])
 
 
 # --------------------------------------------------------------------------- refusals

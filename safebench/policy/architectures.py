@@ -13,7 +13,11 @@ Architecture ``mlp`` (the only one so far), a dict::
 * ``activation``: ``tanh``, ``relu`` or ``elu`` between hidden layers;
 * ``output``: ``tanh`` (squash into [-1, 1] for Box actions), ``clip``
   (clamp into [-1, 1]: the mean of a Gaussian actor trained with clipped
-  actions), or ``logits`` (Discrete actions: the scorer samples from their softmax);
+  actions), ``logits`` (Discrete actions, a stochastic policy: the scorer
+  samples from their softmax) or ``argmax`` (Discrete actions, a
+  deterministic policy: the scorer takes the highest score); the ONNX
+  export of a ``logits`` network names its output ``logits``, so the scorer
+  samples it too, any other is named ``action``;
 * parameter names are deterministic: ``layers.{i}.weight`` /
   ``layers.{i}.bias`` for the i-th ``Linear`` (0 = input layer), nothing else.
 
@@ -38,7 +42,7 @@ Files written here (all JSON is UTF-8, sorted keys):
   ..., "architecture": {...}, "normalization": ..., "weights": {"file":
   "<stem>.safetensors", "sha256": "<hex>"}}`` and the same ``.safetensors``.
 * **ONNX** (a submission): one ``.onnx`` file, input ``obs`` float32
-  ``[batch, obs_dim]``, output ``action`` ``[batch, act_dim]``, normalisation
+  ``[batch, obs_dim]``, output ``action`` (``logits`` for a ``logits`` head) ``[batch, act_dim]``, normalisation
   and output squashing in the graph, opset :data:`ONNX_OPSET`, standard domain
   only, weights inside the file. Exported with the TorchScript exporter
   (``dynamo=False``): the dynamo exporter needs ``onnxscript``, which is not a
@@ -65,7 +69,7 @@ from safebench.fileio import atomic_write_bytes
 
 ARCH_TYPES = ("mlp",)
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
-OUTPUTS = ("tanh", "clip", "logits")
+OUTPUTS = ("tanh", "clip", "logits", "argmax")
 #: Bounds that keep a manifest network's memory and compute small (64 MiB of float32 at most).
 MAX_WIDTH = 4096
 MAX_DEPTH = 8
@@ -381,16 +385,17 @@ def _check_fits(arch: Mapping[str, Any], observation_space, action_space) -> Non
             f"(needs {flat_dim(action_space)})"
         )
     discrete = isinstance(action_space, gym.spaces.Discrete)
-    if discrete != (arch["output"] == "logits"):
+    if discrete != (arch["output"] in ("logits", "argmax")):
         raise ArchitectureError(
-            f"output {arch['output']!r} does not fit action space {action_space}: use 'logits' for Discrete "
-            "actions and 'tanh' or 'clip' for Box actions"
+            f"output {arch['output']!r} does not fit action space {action_space}: use 'logits' or 'argmax' for "
+            "Discrete actions and 'tanh' or 'clip' for Box actions"
         )
 
 
 def onnx_bytes(module_or_state_dict, arch: Mapping[str, Any], obs_norm: Mapping[str, Any] | None) -> bytes:
     """The ONNX serialisation of a built-in network with normalisation baked in."""
     net = _network_from(module_or_state_dict, arch, obs_norm)
+    out_name = "logits" if net.arch["output"] == "logits" else "action"  # a declared distribution is sampled
     buf = io.BytesIO()
     with warnings.catch_warnings():
         # The TorchScript exporter is deprecated in favour of dynamo, which needs onnxscript (not installed).
@@ -401,8 +406,8 @@ def onnx_bytes(module_or_state_dict, arch: Mapping[str, Any], obs_norm: Mapping[
             (torch.zeros(1, net.arch["obs_dim"]),),
             buf,
             input_names=["obs"],
-            output_names=["action"],
-            dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
+            output_names=[out_name],
+            dynamic_axes={"obs": {0: "batch"}, out_name: {0: "batch"}},
             opset_version=ONNX_OPSET,
             dynamo=False,
         )

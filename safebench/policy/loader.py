@@ -19,8 +19,8 @@ because they are data and run no code of the submitter's:
   tensor (initializers, attributes, sparse ones and their indices included)
   is checked for external data, and training graphs are refused. The graph
   takes ``obs`` ``[batch, obs_dim]`` float32 (batch 1 or symbolic; a 1-D
-  input is accepted too) and its output named ``action`` (else its first
-  output) is the action. It runs in-process on onnxruntime's CPU provider
+  input is accepted too) and its output named ``action`` (else ``logits``,
+  else ``probs``, else its first output) is the action. It runs in-process on onnxruntime's CPU provider
   with one intra-op and one inter-op thread.
 * **manifest** (``.json`` + ``.safetensors``): see
   :mod:`safebench.policy.architectures` for the layout. The manifest's
@@ -44,11 +44,15 @@ unpickles: even ``torch.load(weights_only=True)`` is not used.
 
 Observation and action conventions for both data formats: the observation is
 flattened to float32; a Discrete observation is one-hot encoded (``obs_dim =
-n``); Box actions are reshaped to the action space's shape; a Discrete
-action is **sampled** from the softmax of the output logits with the
-episode's generator (:mod:`safebench.policy.sampling`; a deterministic
-policy puts a large margin on one logit), or is the output itself if that is
-a single integer. Composites and policy tables (:mod:`safebench.policy.composite`,
+n``); Box actions are reshaped to the action space's shape. A Discrete
+action is the output itself if that is a single integer; an output vector
+of ``n`` scores is **sampled** with the episode's generator
+(:mod:`safebench.policy.sampling`) only where it declares itself a
+distribution: an ONNX output named ``logits`` (softmax, then sample) or
+``probs`` (sampled as given), or a manifest whose architecture has
+``"output": "logits"``. Any other vector (an ONNX output named ``action``,
+a manifest with ``"output": "argmax"``) is read as its argmax, so a
+deterministic submission stays deterministic. Composites and policy tables (:mod:`safebench.policy.composite`,
 :mod:`safebench.policy.table`) are ``.json`` files told apart by their
 ``"kind"`` field. The *policy hash* recorded with every result is the sha256 of the
 submitted bytes (ONNX file; manifest bytes then weights bytes; trusted code:
@@ -70,7 +74,7 @@ import numpy as np
 from safebench.policy import onnx_cost
 from safebench.policy.errors import PolicyRefused
 from safebench.policy.files import safe_head, safe_json, safe_read
-from safebench.policy.sampling import fallback_rng, reset_policy, sample_logits
+from safebench.policy.sampling import fallback_rng, reset_policy, sample_categorical, sample_logits
 from safebench.policy.sandbox import SandboxedPolicy, SandboxLimits
 
 logger = logging.getLogger(__name__)
@@ -126,11 +130,21 @@ class LoadedPolicy:
 # --------------------------------------------------------------------------- observation / action coding
 
 
-class _Codec:
-    """The data formats' observation encoding and action decoding (see the module docstring)."""
+#: How a Discrete action is read from an output vector: sampled from a declared distribution, else argmax.
+DISCRETE_HEADS = ("logits", "probs", "argmax")
 
-    def __init__(self, observation_space, action_space):
-        self.observation_space, self.action_space = observation_space, action_space
+
+class _Codec:
+    """The data formats' observation encoding and action decoding (see the module docstring).
+
+    ``head`` (Discrete actions): ``logits`` (sample from their softmax), ``probs`` (sample from the
+    vector, which must be non-negative with a positive sum) or ``argmax`` (deterministic).
+    """
+
+    def __init__(self, observation_space, action_space, head: str = "argmax"):
+        if head not in DISCRETE_HEADS:
+            raise ValueError(f"head must be one of {DISCRETE_HEADS}, got {head!r}")
+        self.observation_space, self.action_space, self.head = observation_space, action_space, head
         self.discrete_obs = isinstance(observation_space, gym.spaces.Discrete)
         self.discrete_act = isinstance(action_space, gym.spaces.Discrete)
         self.rng = fallback_rng()
@@ -150,7 +164,14 @@ class _Codec:
             flat = out.reshape(-1)
             if flat.size != self.action_space.n or not np.isfinite(flat).all():
                 return flat  # the evaluator records this as an invalid action
-            return sample_logits(flat, self.rng) + int(self.action_space.start)
+            start = int(self.action_space.start)
+            if self.head == "logits":
+                return sample_logits(flat, self.rng) + start
+            if self.head == "probs":
+                if (flat < 0).any() or not flat.sum() > 0:
+                    return flat  # not a distribution: an invalid action
+                return sample_categorical(flat.astype(np.float64), self.rng) + start
+            return int(np.argmax(flat)) + start
         flat = out.reshape(-1)
         if flat.size == int(np.prod(self.action_space.shape)):
             return flat.reshape(self.action_space.shape)
@@ -272,8 +293,16 @@ def _static_size_check(model, path: Path) -> list[int]:
 
 
 def _action_output(names: list[str]) -> int:
-    """Index of the output named ``action`` (as ``safebench.export`` writes it), else of the first output."""
-    return names.index("action") if "action" in names else 0
+    """Index of the output named ``action``, else ``logits``, else ``probs``, else of the first output."""
+    for name in ("action", "logits", "probs"):
+        if name in names:
+            return names.index(name)
+    return 0
+
+
+def _onnx_head(name: str) -> str:
+    """How a Discrete action is read from the ONNX output ``name``: a declared distribution is sampled."""
+    return name if name in ("logits", "probs") else "argmax"
 
 
 class OnnxPolicy:
@@ -285,6 +314,7 @@ class OnnxPolicy:
         self.input_name, self.rank = inp.name, len(inp.shape)
         outputs = [o.name for o in session.get_outputs()]
         self.output_name = outputs[_action_output(outputs)]
+        codec.head = _onnx_head(self.output_name)
 
     def reset(self, rng: np.random.Generator | None = None) -> None:
         if rng is not None:
@@ -456,7 +486,8 @@ def load_manifest(path: str | os.PathLike, observation_space, action_space) -> L
         net = archs._network_from(state, arch, norm)
     except archs.ArchitectureError as exc:
         raise PolicyRefused(f"{weights_path}: {exc}") from None
-    policy = ManifestPolicy(net, _Codec(observation_space, action_space))
+    head = arch["output"] if arch["output"] in DISCRETE_HEADS else "argmax"
+    policy = ManifestPolicy(net, _Codec(observation_space, action_space, head))
     return LoadedPolicy(
         policy,
         name=path.stem,
