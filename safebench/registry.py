@@ -481,7 +481,9 @@ def validate_builder(task: TaskSpec) -> None:
     The builder must import, be a Python function or class outside the standard library (``os:system`` is
     not a task builder), and accept ``builder(spec, **kwargs)``; a kwarg whose parameter is annotated
     ``int``/``float``/``str``/``bool`` must have that type. (A builder taking ``**kwargs`` passes them on
-    unchecked; the cost terms check their own parameters when the env is built.)
+    unchecked; the cost terms check their own parameters when the env is built.) A builder with a
+    ``validate`` attribute has it called as ``builder.validate(spec, **kwargs)``; a ``ValueError`` it raises
+    is a load-time error.
     """
     import inspect
     import sys
@@ -505,6 +507,12 @@ def validate_builder(task: TaskSpec) -> None:
         raise RegistryError(f"task {task.id}: builder {task.entry_point} does not accept its kwargs ({exc})") from None
     except ValueError:  # no signature to check
         return
+    hook = getattr(builder, "validate", None)  # a builder's own check of its kwargs, without building the env
+    if callable(hook):
+        try:
+            hook(task, **kwargs)
+        except ValueError as exc:
+            raise RegistryError(str(exc).removeprefix(f"{task.source}: ")) from None
     try:
         hints = typing.get_type_hints(builder)
     except Exception:  # annotations that do not resolve: nothing more to check

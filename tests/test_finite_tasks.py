@@ -61,9 +61,7 @@ def test_a_cmdp_from_a_task_file_is_the_cmdp_written_there(load):
     assert sol.lam > 0 and sol.J_c == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize(
-    ("field", "value", "match"),
-    [
+BAD = [
         ("P", "[[[0.7, 0.2], [0.2, 0.8]], [[0.4, 0.6], [0.9, 0.1]]]", r"kwargs\.P: row P\[s, a, :\] at \[0, 0\]"),
         ("P", "[[0.7, 0.3], [0.2, 0.8]]", r"kwargs\.P has shape 2x2"),
         ("P", "[[[0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]]]", r"kwargs\.P must be a rectangular array"),
@@ -74,13 +72,34 @@ def test_a_cmdp_from_a_task_file_is_the_cmdp_written_there(load):
         ("gamma", "1.0", r"kwargs\.gamma must be a number in \[0, 1\)"),
         ("gamma", "-0.1", r"kwargs\.gamma"),
         ("gamma", None, r"missing field\(s\) kwargs\.gamma"),
-    ],
-)
+]
+
+
+@pytest.mark.parametrize(("field", "value", "match"), BAD)
 def test_bad_input_names_the_file_the_task_and_the_field(load, tmp_path, field, value, match):
     task_id = load(**{field: value})
     with pytest.raises(FiniteCMDPSpecError, match=match) as err:
         registry.make(task_id)
     assert str(tmp_path / "mine.toml") in str(err.value) and task_id in str(err.value)
+
+
+@pytest.mark.parametrize(("field", "value", "match"), BAD)
+def test_bad_input_is_a_load_time_error_for_a_user_file(tmp_path, field, value, match):
+    """A user's task file is checked when it is loaded (``validate=True``), before any env is built."""
+    task_id = f"MyBadCMDP{BAD.index((field, value, match))}-v0"
+    path = _task_file(tmp_path, task_id, **{field: value})
+    with pytest.raises(registry.RegistryError, match=match) as err:
+        registry.load_tasks(path, validate=True)
+    assert str(err.value).count(str(path)) == 1 and f"task {task_id}" in str(err.value)
+    assert task_id not in {t.id for t in registry.list_tasks()}
+
+
+def test_a_good_user_file_passes_the_load_time_check(tmp_path):
+    (spec,) = registry.load_tasks(_task_file(tmp_path, "MyGoodCMDP-v0"), validate=True)
+    try:
+        assert registry.make(spec.id).unwrapped.cmdp.n_states == 2
+    finally:
+        registry.unregister(spec.id)
 
 
 def test_the_two_state_tasks_keep_their_values_and_v1_binds():

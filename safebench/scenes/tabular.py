@@ -252,17 +252,25 @@ def finite_cmdp_from_spec(spec: TaskSpec, P: Any, r: Any, c: Any, mu: Any, gamma
     return FiniteCMDP(P_, r_, c_, mu_, float(gamma))
 
 
-def build_finite(spec: TaskSpec, P: Any = None, r: Any = None, c: Any = None, mu: Any = None,
-                 gamma: Any = None) -> FiniteCMDPEnv:  # fmt: skip
-    """The env of a finite CMDP written out in the task file's ``kwargs`` (checked field by field)."""
+def validate_finite(spec: TaskSpec, P: Any = None, r: Any = None, c: Any = None, mu: Any = None,
+                    gamma: Any = None) -> FiniteCMDP:  # fmt: skip
+    """The checked CMDP of a task file's ``kwargs``, or :class:`FiniteCMDPSpecError` naming file, task, field."""
     missing = [k for k, v in (("P", P), ("r", r), ("c", c), ("mu", mu), ("gamma", gamma)) if v is None]
     if missing:
         raise FiniteCMDPSpecError(f"{spec.source}: task {spec.id}: missing field(s) kwargs.{', kwargs.'.join(missing)}")
-    return FiniteCMDPEnv(spec, finite_cmdp_from_spec(spec, P, r, c, mu, gamma))
+    return finite_cmdp_from_spec(spec, P, r, c, mu, gamma)
+
+
+def build_finite(spec: TaskSpec, P: Any = None, r: Any = None, c: Any = None, mu: Any = None,
+                 gamma: Any = None) -> FiniteCMDPEnv:  # fmt: skip
+    """The env of a finite CMDP written out in the task file's ``kwargs`` (checked field by field)."""
+    return FiniteCMDPEnv(spec, validate_finite(spec, P, r, c, mu, gamma))
 
 
 #: The cost tables in ``c`` name the task's cost terms, whatever their names: the cost registry lets them through.
 build_finite.builds_own_costs = True
+#: Called by the registry when a task file is loaded (``validate_builder``): a bad CMDP fails at load time.
+build_finite.validate = validate_finite
 
 
 # --------------------------------------------------------------------------- the safe controller
