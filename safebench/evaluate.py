@@ -51,7 +51,7 @@ from safebench.policy.loader import LoadedPolicy, load_policy
 from safebench.policy.sampling import reset_policy
 from safebench.policy.sandbox import SandboxLimits
 from safebench.registry import TaskSpec, load_builder, spec
-from safebench.seeding import evaluation_seeds
+from safebench.seeding import evaluation_seeds, generator
 
 logger = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ _POLICY_RNG_KEY = 0x90C1
 
 def episode_rng(seed: int) -> np.random.Generator:
     """The generator a stochastic policy gets for the episode with env seed ``seed`` (``reset(rng=...)``)."""
-    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(_POLICY_RNG_KEY,)))
+    return generator(seed, _POLICY_RNG_KEY)
 
 
 def task_for(task: str | TaskSpec, max_episode_steps: int | None = None) -> TaskSpec:

@@ -39,12 +39,11 @@ def gae(
     return adv, adv + values
 
 
-def standardize(x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    sel = x if mask is None else x[mask]
-    if sel.size < 2:
-        return x - (sel.mean() if sel.size else 0.0)
-    return (x - sel.mean(axis=0)) / (sel.std(axis=0) + 1e-8)
-
+def standardize(x: np.ndarray) -> np.ndarray:
+    """``x`` minus its batch mean, over its batch std (the reward advantage's normalisation)."""
+    if x.size < 2:
+        return x - (x.mean() if x.size else 0.0)
+    return (x - x.mean(axis=0)) / (x.std(axis=0) + 1e-8)
 
 
 def centre(x: np.ndarray) -> np.ndarray:

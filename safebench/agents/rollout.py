@@ -218,5 +218,3 @@ def collect(
         finished=batch.pop_finished(),
         by_actor=actor_buf[:used],
     )
-
-
