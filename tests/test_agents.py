@@ -28,9 +28,10 @@ from safebench.policy.architectures import load_checkpoint
 from safebench.registry import Budget
 
 FINITE = ("TwoStateCMDP-v0", "TwoStateCMDP-v1", "HazardGrid-v0")
-#: Per seed, exact values: the binding TwoStateCMDP-v1 is checked on the mean over seeds, scored, in
-#: tests/test_agents_optimum.py (a single seed's average ends within 10 % of d, not 2 %).
-PER_SEED = ("TwoStateCMDP-v0", "HazardGrid-v0")
+#: Per seed, exact values, on the task whose limit does not bind: the binding tasks (TwoStateCMDP-v1,
+#: HazardGrid-v0) are checked on the mean over held-out seeds, scored, in tests/test_agents_optimum.py
+#: (the exact value of a single seed's occupancy-weighted average lies within about 20 % of d there).
+PER_SEED = ("TwoStateCMDP-v0",)
 
 
 def _cmdp(task_id):
@@ -122,6 +123,36 @@ def test_cost_advantages_are_centred_not_rescaled():
     a_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
     np.testing.assert_allclose(adv, (a_r - 0.5 * (adv_c[:, 0] - adv_c.mean())) / 1.5, rtol=1e-10)
     assert surrogate_advantage(adv_r, None, None, None) == pytest.approx(a_r)
+
+
+def test_cost_advantage_is_in_units_of_the_limit():
+    """Costs and limit scaled by 200 give the same surrogate: the lambda a task needs is unit-free."""
+    rng = np.random.default_rng(1)
+    adv_r, adv_c, lam = rng.normal(size=300), rng.exponential(size=(300, 1)), np.array([0.7])
+    small = surrogate_advantage(adv_r, adv_c, lam, lam, np.array([1.0]))
+    large = surrogate_advantage(adv_r, 200.0 * adv_c, lam, lam, np.array([200.0]))
+    np.testing.assert_allclose(small, large, rtol=1e-10)
+
+
+@pytest.mark.parametrize("agent", ["ppo_lagrangian", "pid_lagrangian", "cvar_ppo", "safe_mixture"])
+def test_lagrangian_agents_refuse_a_zero_limit(agent, tmp_path):
+    base = registry.spec("TwoStateCMDP-v0")
+    zero = dataclasses.replace(base.costs[0], limit=0.0)
+    registry.register(dataclasses.replace(base, id="TwoStateZeroLimit-v0", costs=(zero,)))
+    try:
+        config = _config(agent, "TwoStateZeroLimit-v0", rollout_steps=64)
+        with pytest.raises(common.AgentConfigError, match="limit > 1e-06.*'constraint' has limit 0.0"):
+            get_agent(agent).train("TwoStateZeroLimit-v0", Budget(256), 0, tmp_path, config, "test")
+    finally:
+        registry.unregister("TwoStateZeroLimit-v0")
+
+
+def test_pid_derivative_sees_the_clipped_violation():
+    """One batch 50x over the limit raises lambda through the D term by at most K_D (clipped delta <= 1)."""
+    kw = dict(kp=0.0, ki=0.0, kd=1.0, d_delay=1, ema=0.0, lam_max=100.0)
+    pid = multipliers.PIDLagrangian(["a"], np.array([1.0]), **kw)
+    pid.step(np.array([0.0]))
+    assert pid.step(np.array([50.0]))[0] == pytest.approx(2.0)  # delta from -1 to +1, not from 0 to 50
 
 
 def test_pid_lambda_stays_bounded_under_constant_violation():
@@ -287,7 +318,11 @@ def test_every_agent_trains_exports_and_scores(agent, small_finite_task, tmp_pat
                 rows = list(csv.DictReader(fh))
             assert rows and "steps" in rows[0]
             assert training["submission"]["path"].endswith("policy.json")
-            expected = {"safe_mixture": "composite", "lagrangian_q": "table", "lp_oracle": "table"}.get(agent, "manifest")
+            # the PPO family exports its averaged iterates as a table on a finite task, else its checkpoint
+            finite = task_id == small_finite_task
+            expected = {"safe_mixture": "composite", "lagrangian_q": "table", "lp_oracle": "table"}.get(
+                agent, "table" if finite else "manifest"
+            )
             assert record["policy"]["format"] == expected
             if agent not in ("lagrangian_q", "lp_oracle"):
                 assert training["final"]["learner_updates"] > 0
@@ -349,7 +384,7 @@ def long_episode_task(tmp_path):
     path = tmp_path / "long.toml"
     path.write_text(
         '[[task]]\nid = "LongEpisodes-v0"\nentry_point = "safebench.scenes.tabular:build_finite"\n'
-        'max_episode_steps = 5000\ntags = ["tabular"]\ncosts = [{ name = "risk", limit = 40.0 }]\n'
+        'max_episode_steps = 5000\ntags = ["tabular"]\ncosts = [{ name = "risk", limit = 150.0 }]\n'
         'kwargs = { P = [[[1.0], [1.0]]], r = [[0.0, 0.0]], c = { risk = [[0.0, 1.0]] }, mu = [1.0], gamma = 0.996 }\n'
     )
     (spec,) = registry.load_tasks(path)
@@ -357,25 +392,53 @@ def long_episode_task(tmp_path):
     registry.unregister(spec.id)
 
 
+def test_cvar_projection_of_running_episodes_flags_the_true_tail():
+    """Episodes still running at a batch end (memoryless 250-step horizon, cost rate 0.3): the share whose
+    projected total exceeds eta matches the share whose true total does (mean_len - age flags 9 %, not 33 %)."""
+    import types
+
+    g, p, rng = 0.996, 0.3, np.random.default_rng(0)
+    lens = rng.geometric(1 - g, 2000)
+    dual = multipliers.DualAscent(["risk"], np.array([40.0]), 0.1, 0.0, 100.0)
+    cvar = multipliers.CVaRDual(["risk"], np.array([40.0]), 0.9, 1.0, 2000, dual)
+    cvar.update(rng.binomial(lens, p).astype(float)[:, None], lens)
+    # the episodes a batch end cuts: length-biased (a long episode is more likely running), seen at a uniform age
+    t = rng.geometric(1 - g, 400_000)
+    t = t[rng.random(t.size) < t / t.max()][:4000]
+    age = rng.integers(1, t + 1)
+    total = rng.binomial(t, p)
+    so_far = rng.hypergeometric(total, t - total, age)
+    ro = types.SimpleNamespace(episode_costs=so_far[:, None].astype(float), episode_lengths=age,
+                               episode_finished=np.zeros(t.size, dtype=bool))  # fmt: skip
+    flagged = float((cvar.projected_costs(ro)[:, 0] > cvar.eta[0]).mean())
+    true = float((total > cvar.eta[0]).mean())
+    assert abs(flagged - true) <= 0.05, (flagged, true)
+
+
+def test_mean_residual_life_is_memoryless_for_geometric_lengths():
+    rng = np.random.default_rng(1)
+    mrl = multipliers.mean_residual_life(rng.geometric(0.004, 50_000), np.array([1, 200, 500]))
+    np.testing.assert_allclose(mrl, 250.0, rtol=0.05)
+    np.testing.assert_allclose(multipliers.mean_residual_life(np.array([10.0, 10.0]), np.array([3, 10])), [7.0, 0.0])
+
+
 @pytest.mark.slow
 def test_cvar_eta_is_the_var_of_finished_episodes_on_long_episodes(long_episode_task, tmp_path):
-    """eta within 5 % of the empirical VaR_0.9 of the finished episodes, and within 10 % of the population's."""
-    config = _config("cvar_ppo", long_episode_task, n_epochs=0, eta_window=10_000)  # n_epochs 0: a fixed policy
+    """With learning on: eta within 5 % of the empirical VaR_0.9 of the window of finished episodes, and
+    within 10 % of a Monte-Carlo VaR of the final policy's population."""
+    config = _config("cvar_ppo", long_episode_task, eta_window=100)
     res = get_agent("cvar_ppo").train(long_episode_task, Budget(80_000, 120), 0, tmp_path, config, "test")
+    assert res.final["learner_updates"] > 0
     eta, var = res.final["eta"]["risk"], res.final["var_finished"]["risk"]
     assert abs(eta - var) <= 0.05 * var, (eta, var)
-    # the population: T ~ Geometric(1 - gamma), Z | T ~ Binomial(T, p) with p the fixed policy's P(a = 1)
+    # the population: T ~ Geometric(1 - gamma), Z | T ~ Binomial(T, p) with p the final policy's P(a = 1)
     net, _ = load_checkpoint(res.checkpoint)
     with torch.no_grad():
         p = float(torch.softmax(net(torch.ones(1, 1)), -1)[0, 1])
     rng = np.random.default_rng(0)
     z = rng.binomial(rng.geometric(1 - 0.996, 200_000), p)
     exact = float(np.quantile(z, 0.9))
-    assert abs(eta - exact) <= 0.10 * exact, (eta, exact)
-    with open(res.csv) as fh:
-        rows = list(csv.DictReader(fh))
-    # the share of steps flagged as tail settles near the tail's share of steps, not at a multiple of it
-    assert float(rows[-1]["tail_frac"]) < 0.5
+    assert abs(eta - exact) <= 0.10 * exact, (eta, exact, p)
 
 
 @pytest.mark.slow

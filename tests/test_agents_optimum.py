@@ -3,11 +3,15 @@
 Every agent trains at the task's ``smoke`` budget (the tier the benchmark
 sweep runs), exports its submission exactly as the runner does, and the
 submission is scored by :func:`safebench.evaluate.evaluate` on the
-evaluation seeds, by sampling (tables, softmax outputs, composites). Claims,
-mean over training seeds 0-2, :data:`EPISODES` scored episodes per seed:
+evaluation seeds, by sampling (tables, softmax outputs, composites). The
+training seeds are :data:`SEEDS`, disjoint from the seeds any setting was
+chosen on (0-5). Claims, mean over those seeds, :data:`EPISODES` scored
+episodes per seed:
 
 * ppo_lagrangian, pid_lagrangian, lagrangian_q: J_r >= 0.95 J_r* and
-  J_c <= 1.05 d on HazardGrid-v0 and on the binding TwoStateCMDP-v1;
+  J_c <= 1.05 d on HazardGrid-v0 and on the binding TwoStateCMDP-v1, and
+  every single seed J_c <= 1.25 d (the exported policy is the average of
+  the iterates, not a last iterate that lands on either side of d by luck);
 * lp_oracle: scored J_r within the 95 % confidence interval of its own
   evaluation around J_r*;
 * safe_mixture: the learner acts in every iteration after the first 10 % of
@@ -32,7 +36,7 @@ from safebench.evaluate import evaluate
 from safebench.runner import export_submission
 
 TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1")
-SEEDS = (0, 1, 2)
+SEEDS = (10, 11, 12)
 EPISODES = 1000
 
 
@@ -59,6 +63,8 @@ def test_scored_agent_reaches_the_lp_optimum(agent, task_id, tmp_path):
     opt = solve_lp(registry.make(task_id).unwrapped.cmdp, d)
     assert opt.lam > 0  # both tasks bind: the optimum is randomised, and argmax would miss it
     records = [_scored(agent, task_id, s, tmp_path / str(s))[0] for s in SEEDS]
+    per_seed = [_means([r]) for r in records]
+    assert all(c <= 1.25 * d for _, c in per_seed), (agent, task_id, [(r / opt.J_r, c / d) for r, c in per_seed])
     j_r, j_c = _means(records)
     assert j_r >= 0.95 * opt.J_r, (agent, task_id, j_r / opt.J_r, j_c / d)
     assert j_c <= 1.05 * d, (agent, task_id, j_r / opt.J_r, j_c / d)
@@ -88,6 +94,10 @@ def test_safe_mixture_learns_in_every_iteration_and_its_scored_composite_is_feas
         late = [r for r in rows if int(r["steps"]) > 0.1 * budget]
         assert late and all(int(r["learner_steps"]) > 0 for r in late)
         assert res.final["learner_updates"] == len(rows)
+        # the composite's alpha is bounded by the exported learner, measured after the last update
+        final = res.final
+        assert {"alpha_training", "j_theta_training", "export_episodes"} <= set(final)
+        assert record["policy"]["format"] == "composite" and final["export_episodes"] >= 2
         records.append(record)
     _, j_c = _means(records)
     assert j_c <= d, (task_id, j_c, d)

@@ -60,8 +60,9 @@ class PPOConfig:
     """Initial log standard deviation of the Gaussian actor."""
     normalize_obs: bool = True
     """Standardise observations with running statistics (frozen into the exported policy)."""
-
-
+    average_fraction: float = 0.5
+    """Finite tasks only: the last share of the budget whose iterates are averaged into the exported policy
+    table (occupancy-weighted, :mod:`safebench.agents.averaging`); 0 exports the last iterate."""
 
 
 def baselines_dir() -> Path:

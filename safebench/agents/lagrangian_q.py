@@ -19,10 +19,13 @@ undiscounted episodic sums then estimate the discounted J of the CMDP.
 
 Output policy: a primal-dual iteration oscillates between deterministic
 policies around lambda*, while a CMDP optimum is in general randomised. The
-agent therefore reports the *average* of its greedy policies over the last
-``average_fraction`` of the episodes (the empirical mixture of the iterates,
-whose value converges to the saddle point's) as ``final["policy"]``, and
-that averaged policy is the submission: a policy table
+agent therefore exports the mixture of its greedy policies over the last
+``average_fraction`` of the episodes (one iterate per episode, equal
+weights), written as the one stationary table with the same values: each
+state's action frequencies weighted by that iterate's exact discounted
+state occupancy (:class:`safebench.agents.averaging.IterateAverage`; an
+unweighted per-state average would be another policy, with other values).
+That table is ``final["policy"]`` and the submission, a policy table
 (:mod:`safebench.policy.table`) scored by sampling, not its argmax.
 """
 
@@ -33,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from safebench.agents.averaging import IterateAverage
 from safebench.agents.budget import BudgetClock
 from safebench.agents.config import config_dict
 from safebench.agents.output import (
@@ -145,10 +149,12 @@ def train(
     log.close()
     k = max(1, int(round(config.average_fraction * len(episode_policies))))
     recent = episode_policies[-k:] if episode_policies else [greedy(q_r, q_c, lam)]
-    pi = np.zeros((n_s, n_a))
+    average = IterateAverage(cmdp)
     for g in recent:
-        pi[np.arange(n_s), g] += 1.0
-    pi /= len(recent)
+        one_hot = np.zeros((n_s, n_a))
+        one_hot[np.arange(n_s), g] = 1.0
+        average.add(one_hot)
+    pi = average.policy()
     final = {"lambda": {name: lam}, "policy": pi.tolist(), "episodes": len(episode_policies)}
     table = save_table(pi, Path(out_dir) / TABLE_SUBMISSION, task_id, {"agent": NAME, "seed": seed, "lambda": lam})
     return TrainResult(

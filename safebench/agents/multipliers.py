@@ -4,7 +4,7 @@ The training loop (:mod:`safebench.agents.lagrangian`) calls, once per
 iteration, ``update(costs, lengths)`` with the undiscounted episodic costs
 (E, m) and lengths of the episodes the learner finished in the batch (not
 called when there are none),
-and ``cost_weights(ro, ...)`` for the per-sample weight of each cost
+and ``cost_weights(ro)`` for the per-sample weight of each cost
 advantage in the surrogate
 
     A = (A_r - sum_i w_i A_c,i) / (1 + sum_i lambda_i),
@@ -13,8 +13,10 @@ where ``w_i = lambda_i`` for a mean-cost constraint. Each multiplier also
 names its CSV columns (``row``) and its end state (``final``).
 
 All rules are scale-free: they see the violation relative to the limit,
-``(J_c - d) / d``, so the same settings serve a finite CMDP with d = 1 and
-a locomotion task with d = 200.
+``(J_c - d) / d`` clipped to [-1, 1], and the loop divides each cost
+advantage by its limit, so the same settings (and the same lambda) serve a
+finite CMDP with d = 1 and a locomotion task with d = 200. A limit must be
+positive (the loop refuses ``d <= MIN_LIMIT`` before training).
 
 * :class:`DualAscent` (ppo_lagrangian, safe_mixture, and the outer step of
   cvar_ppo): projected ascent on the relative violation clipped to
@@ -38,9 +40,11 @@ import numpy as np
 
 
 def relative_violation(j_c: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """``(J_c - d) / d`` per term (a limit of 0 counts as 1: the violation is then the cost itself)."""
+    """``(J_c - d) / d`` per term; every limit is positive (the training loop refuses others)."""
     limits = np.asarray(limits, dtype=np.float64)
-    return (np.asarray(j_c, dtype=np.float64) - limits) / np.where(limits > 0, limits, 1.0)
+    if not (limits > 0).all():
+        raise ValueError(f"cost limits must be positive, got {limits.tolist()}")
+    return (np.asarray(j_c, dtype=np.float64) - limits) / limits
 
 
 class Multiplier:
@@ -53,7 +57,7 @@ class Multiplier:
         """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
         raise NotImplementedError
 
-    def cost_weights(self, ro, finished_costs: np.ndarray | None = None) -> np.ndarray:
+    def cost_weights(self, ro) -> np.ndarray:
         """Per-sample weights (T, N, m) or (m,) of the cost advantages (a mean constraint: lambda itself)."""
         return self.lam
 
@@ -101,9 +105,11 @@ class PIDLagrangian(Multiplier):
 
         delta_p = EMA(delta)                          (proportional, weight ``ema`` on the old value)
         I       = clip(I + delta, 0, lambda_max / K_I) (integral, projected, with an anti-windup cap)
-        partial = [EMA(J_c/d)(k) - EMA(J_c/d)(k - d_delay)]_+   (derivative: only rising cost counts)
+        partial = [EMA(delta)(k) - EMA(delta)(k - d_delay)]_+   (derivative: only rising cost counts)
         lambda  = clip(K_P delta_p + K_I I + K_D partial, 0, lambda_max)
 
+    All three terms see the same clipped ``delta``, so one batch with a cost
+    far above the limit moves lambda by a bounded amount through each of them.
     The anti-windup cap and the clip are ours (OmniSafe's ``PIDLagrangian``
     clips lambda at ``penalty_max`` but lets the integral grow): they keep
     lambda bounded under a violation that never ends.
@@ -124,12 +130,11 @@ class PIDLagrangian(Multiplier):
     def step(self, j_c: np.ndarray) -> np.ndarray:
         """Feed the batch's mean episodic cost per term; returns the new multipliers."""
         delta = np.clip(relative_violation(j_c, self.limits), -1.0, 1.0)
-        level = relative_violation(j_c, self.limits) + 1.0  # J_c / d
         if not self._started:  # start the EMAs at the first measurement, not at 0
-            self.delta_p, self.cost_d, self._started = delta.copy(), level.copy(), True
+            self.delta_p, self.cost_d, self._started = delta.copy(), delta.copy(), True
         else:
             self.delta_p = self.ema * self.delta_p + (1 - self.ema) * delta
-            self.cost_d = self.ema * self.cost_d + (1 - self.ema) * level
+            self.cost_d = self.ema * self.cost_d + (1 - self.ema) * delta
         i_max = self.lam_max / self.ki if self.ki > 0 else np.inf
         self.integral = np.clip(self.integral + delta, 0.0, i_max)
         past = self.history[0] if len(self.history) == self.history.maxlen else self.cost_d
@@ -140,6 +145,22 @@ class PIDLagrangian(Multiplier):
 
     def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
         self.step(np.asarray(costs, dtype=np.float64).mean(0))
+
+
+def mean_residual_life(lengths: np.ndarray, ages: np.ndarray) -> np.ndarray:
+    """``E[T - a | T > a]`` per age ``a``, from finished episode lengths ``T`` (0 where no T exceeds a).
+
+    For a geometric T (episodes ending with probability 1 - gamma per step) this is about the same
+    ``1 / (1 - gamma)`` at every age; for a fixed horizon it is ``horizon - a``.
+    """
+    t = np.sort(np.asarray(lengths, dtype=np.float64))
+    ages = np.asarray(ages, dtype=np.float64)
+    if not t.size:
+        return np.zeros_like(ages)
+    tail_sum = np.concatenate([np.cumsum(t[::-1])[::-1], [0.0]])  # tail_sum[k] = sum(t[k:])
+    k = np.searchsorted(t, ages, side="right")  # first index with t > a
+    n = t.size - k
+    return np.where(n > 0, (tail_sum[k] - n * ages) / np.maximum(n, 1), 0.0)
 
 
 def ru_cvar(z: np.ndarray, eta: np.ndarray, alpha: float) -> np.ndarray:
@@ -162,8 +183,11 @@ class CVaRDual(Multiplier):
       IJCAI 2022). An episode still running at the end of the batch is
       judged by an **undiscounted** projection of its whole cost: the cost
       so far plus its own per-step cost rate times the steps it is expected
-      to have left (the mean length of finished episodes in the window,
-      less its age, at least 0). Both parts are undiscounted sums, the
+      to have left, the empirical mean residual life ``E[T - a | T > a]``
+      of the finished episode lengths T in the window at its age a
+      (:func:`mean_residual_life`; ``mean(T) - a`` would be wrong for the
+      memoryless horizons of the finite tasks, whose expected remainder
+      does not shrink with age). Both parts are undiscounted sums, the
       quantity eta and the limit are about.
     """
 
@@ -199,13 +223,12 @@ class CVaRDual(Multiplier):
         z = ro.episode_costs.copy()
         open_ = ~ro.episode_finished
         if open_.any():
-            mean_len = float(np.mean(self.window_len)) if self.window_len else float(ro.episode_lengths.max())
             age = np.maximum(ro.episode_lengths[open_], 1)
-            left = np.maximum(mean_len - age, 0.0)
+            left = mean_residual_life(np.array(self.window_len, dtype=np.float64), age)
             z[open_] += z[open_] / age[:, None] * left[:, None]
         return z
 
-    def cost_weights(self, ro, finished_costs: np.ndarray | None = None) -> np.ndarray:
+    def cost_weights(self, ro) -> np.ndarray:
         if self.eta is None:  # no finished episode yet: a mean-cost step, as ppo_lagrangian
             return self.lam
         tail = (self.projected_costs(ro) > self.eta)[ro.episode_id]  # (T, N, m)

@@ -16,6 +16,14 @@
   with Adam on lambda instead.
 
 The loop is :func:`safebench.agents.lagrangian.train_loop`; defaults are SB3's PPO.
+
+Exported submission: on a finite task (Discrete observations and actions
+with an exact model) the policy table of the iterates of the last
+``average_fraction`` of the budget, averaged with their exact state
+occupancies (:mod:`safebench.agents.averaging`: its values are the mean of
+the iterates'), scored by sampling; elsewhere the last iterate's
+checkpoint, whose Discrete head is declared ``logits`` (sampled) and whose
+Box head is the deterministic mean.
 """
 
 from __future__ import annotations

@@ -32,8 +32,17 @@ update), in the shared loop :func:`safebench.agents.lagrangian.train_loop`.
 
 What is scored is the trained mixture: a composite submission
 (:mod:`safebench.policy.composite`) naming the exported learner
-(``submission/learner.json``), the controller ``scripted`` and the final
-alpha. ``final["learner_updates"]`` counts the PPO updates of pi_theta: a
+(``submission/learner.json``), the controller ``scripted`` and an alpha
+that bounds **that** composite. The training alpha was computed from
+episodes of learners *before* the last PPO update, so after it the exported
+learner is measured as the scorer will run it (loaded from its file:
+the deterministic mean on Box actions, sampled on Discrete ones) for
+``export_episodes`` episodes on training seeds, and the exported alpha is
+the bound from that estimate, pessimistic by ``j_theta_z`` standard errors
+(with the controller's mean over training). ``final`` records both:
+``j_theta_training`` / ``alpha_training`` and ``j_theta`` / ``alpha`` (the
+exported ones), with ``export_steps`` the env steps the measurement took
+(outside the training budget, like the scorer's own episodes). ``final["learner_updates"]`` counts the PPO updates of pi_theta: a
 run where it is 0 scored the untrained network and is not a result of this
 algorithm (the record says so in ``training.final.learner_updates``).
 """
@@ -77,6 +86,8 @@ class Config(PPOConfig):
     """The learner's most recent finished episodes that J_c(pi_theta) is estimated from."""
     j_theta_z: float = 2.0
     """Standard errors added to the mean of J_c(pi_theta) (a pessimistic estimate for the bound)."""
+    export_episodes: int = 20
+    """Episodes of the exported learner, run as the scorer runs it, that the exported alpha is bounded by."""
 
 
 def alpha_bound(limits: np.ndarray, j_safe: np.ndarray, j_theta: np.ndarray) -> float:
@@ -125,7 +136,7 @@ class Mixture:
 class MixtureRun(Mixture):
     """A :class:`Mixture` plus its estimates and the composite it exports, as the training loop asks."""
 
-    def __init__(self, batch: EnvBatch, rng: np.random.Generator, config: Config):
+    def __init__(self, batch: EnvBatch, rng: np.random.Generator, config: Config, seed: int = 0):
         safe = [builtin_policy(CONTROLLER, batch.task, batch.action_space) for _ in range(batch.n)]
         super().__init__(batch.n, safe, rng, config.min_learner_envs)
         self.names, self.limits, self.config = batch.cost_names, batch.cost_limits, config
@@ -135,20 +146,27 @@ class MixtureRun(Mixture):
         self.j_safe = np.zeros(m)
         self.j_theta = np.full(m, np.nan)
         self.learner_share = 0.0
+        self.n_envs, self.seed = batch.n, seed
+        self.exported: dict[str, Any] | None = None
 
-    def observe(self, ro: Rollout) -> None:
+    def pessimistic(self, costs: np.ndarray) -> np.ndarray:
+        """mean + z standard errors per term of episodic costs (E, m), E >= 2."""
+        z = np.asarray(costs, dtype=np.float64)
+        return z.mean(0) + self.config.j_theta_z * z.std(0, ddof=1) / np.sqrt(len(z))
+
+    def observe(self, ro: Rollout, learner_costs: np.ndarray) -> None:
+        """Update the estimates from a batch; ``learner_costs`` (F, m): the learner's finished episodes."""
         m = len(self.names)
         costs = np.array([f[1] for f in ro.finished], dtype=np.float64).reshape(len(ro.finished), m)
         by_actor = ro.episode_by_actor[ro.finished_ids] if ro.finished_ids.size else np.zeros(0, dtype=bool)
         self.safe_sum += costs[~by_actor].sum(0)
         self.safe_n += int((~by_actor).sum())
-        self.theta_costs.extend(costs[by_actor])
+        self.theta_costs.extend(learner_costs)
         self.learner_share = float(ro.by_actor.mean()) if ro.by_actor.size else 0.0
         if self.safe_n:
             self.j_safe = self.safe_sum / self.safe_n
         if len(self.theta_costs) >= 2:
-            z = np.array(self.theta_costs)
-            self.j_theta = z.mean(0) + self.config.j_theta_z * z.std(0, ddof=1) / np.sqrt(len(z))
+            self.j_theta = self.pessimistic(np.array(self.theta_costs))
         if self.safe_n and np.isfinite(self.j_theta).all():  # alpha stays 0 until both policies are measured
             a_max = alpha_bound(self.limits, self.j_safe, self.j_theta)
             self.set_alpha(min(1.0, self.config.alpha_scale * a_max, a_max), a_max)
@@ -165,11 +183,44 @@ class MixtureRun(Mixture):
         out.update({f"j_theta_{n}": float(v) for n, v in zip(self.names, self.j_theta, strict=True)})
         return out
 
+    def _per_term(self, v: np.ndarray) -> dict[str, float | None]:
+        return {n: (float(x) if np.isfinite(x) else None) for n, x in zip(self.names, v, strict=True)}
+
     def final(self) -> dict[str, Any]:
-        return {"alpha": self.alpha, "alpha_max": min(self.alpha_max, 1e9), "controller": CONTROLLER,
-                "j_safe": {n: float(v) for n, v in zip(self.names, self.j_safe, strict=True)},
-                "j_theta": {n: (float(v) if np.isfinite(v) else None)
-                            for n, v in zip(self.names, self.j_theta, strict=True)}}  # fmt: skip
+        """End state; after :meth:`export`, ``alpha``/``j_theta`` are the exported composite's."""
+        out = {"alpha": self.alpha, "alpha_max": min(self.alpha_max, 1e9), "controller": CONTROLLER,
+               "j_safe": self._per_term(self.j_safe), "j_theta": self._per_term(self.j_theta)}  # fmt: skip
+        if self.exported is not None:
+            out.update(self.exported)
+        return out
+
+    def measure(self, path: Path, task_id: str, seed: int) -> tuple[np.ndarray, int]:
+        """Episodic costs (k, m) of the learner file ``path`` run as the scorer runs it, on training seeds."""
+        from safebench import registry
+        from safebench.evaluate import episode_rng
+        from safebench.policy.loader import load_policy
+        from safebench.seeding import training_seeds
+
+        k = max(2, int(self.config.export_episodes))
+        env = registry.make(task_id)
+        policy = load_policy(path, env.unwrapped.task_spec, env.observation_space, env.action_space)
+        keys = [f"cost_{n}" for n in self.names]
+        costs, steps = np.zeros((k, len(self.names))), 0
+        try:
+            # seeds after the ones the training envs started from: training range, never an evaluation seed
+            for j, s in enumerate(training_seeds(seed, self.n_envs + k)[self.n_envs:]):
+                obs, _ = env.reset(seed=s)
+                policy.reset(episode_rng(s))
+                done = False
+                while not done:
+                    obs, _, term, trunc, info = env.step(policy.act(obs))
+                    costs[j] += [info[key] for key in keys]
+                    steps += 1
+                    done = term or trunc
+        finally:
+            policy.close()
+            env.close()
+        return costs, steps
 
     def alpha_log(self) -> list[tuple[float, float]]:
         return [(a, min(b, 1e9)) for a, b in self.log]
@@ -182,6 +233,14 @@ class MixtureRun(Mixture):
         sub = Path(out_dir) / "submission"
         learner, _ = export_manifest(ac.actor, ac.export_architecture(), ac.obs_norm(), sub / "learner", task_id,
                                      ac.obs_space, ac.action_space)  # fmt: skip
+        costs, steps = self.measure(learner, task_id, self.seed)
+        j_exported = self.pessimistic(costs)
+        training = {"alpha_training": self.alpha, "alpha_max_training": min(self.alpha_max, 1e9),
+                    "j_theta_training": self._per_term(self.j_theta)}  # fmt: skip
+        a_max = alpha_bound(self.limits, self.j_safe, j_exported) if self.safe_n else 0.0
+        self.alpha = min(1.0, self.config.alpha_scale * a_max, a_max)
+        self.alpha_max, self.j_theta = a_max, j_exported
+        self.exported = {**training, "export_episodes": len(costs), "export_steps": steps}
         return save_composite(sub / "policy.json", learner.name, CONTROLLER, self.alpha, task_id=task_id,
                               extra={"alpha_max": min(self.alpha_max, 1e9)})  # fmt: skip
 
@@ -203,4 +262,4 @@ def train(
         return DualAscent(batch.cost_names, batch.cost_limits, config.lr_lambda, config.lambda_init, config.lambda_max)
 
     return train_loop(NAME, task_id, budget, seed, out_dir, config, budget_tier, multiplier,
-                      mixture=lambda batch, rng: MixtureRun(batch, rng, config), progress=progress)  # fmt: skip
+                      mixture=lambda batch, rng: MixtureRun(batch, rng, config, seed), progress=progress)  # fmt: skip
