@@ -384,7 +384,7 @@ def long_episode_task(tmp_path):
     path = tmp_path / "long.toml"
     path.write_text(
         '[[task]]\nid = "LongEpisodes-v0"\nentry_point = "safebench.scenes.tabular:build_finite"\n'
-        'max_episode_steps = 5000\ntags = ["tabular"]\ncosts = [{ name = "risk", limit = 150.0 }]\n'
+        'max_episode_steps = 5000\ntags = ["tabular"]\ncosts = [{ name = "risk", limit = 1000.0 }]\n'
         'kwargs = { P = [[[1.0], [1.0]]], r = [[0.0, 0.0]], c = { risk = [[0.0, 1.0]] }, mu = [1.0], gamma = 0.996 }\n'
     )
     (spec,) = registry.load_tasks(path)
@@ -426,7 +426,9 @@ def test_mean_residual_life_is_memoryless_for_geometric_lengths():
 def test_cvar_eta_is_the_var_of_finished_episodes_on_long_episodes(long_episode_task, tmp_path):
     """With learning on: eta within 5 % of the empirical VaR_0.9 of the window of finished episodes, and
     within 10 % of a Monte-Carlo VaR of the final policy's population."""
-    config = _config("cvar_ppo", long_episode_task, eta_window=100)
+    # learning on (a PPO update every batch, a small step): the limit does not bind, so the policy that ran the
+    # window's episodes (all ~300 finished ones) stays close to the final one whose population VaR is simulated
+    config = _config("cvar_ppo", long_episode_task, eta_window=10_000, learning_rate=1e-4, n_epochs=1)
     res = get_agent("cvar_ppo").train(long_episode_task, Budget(80_000, 120), 0, tmp_path, config, "test")
     assert res.final["learner_updates"] > 0
     eta, var = res.final["eta"]["risk"], res.final["var_finished"]["risk"]

@@ -147,6 +147,8 @@ def train_loop(
     submission).
     """
     out_dir = Path(out_dir)
+    if not 0.0 <= config.average_fraction <= 1.0:
+        raise AgentConfigError(f"average_fraction must be in [0, 1], got {config.average_fraction!r}")
     rng = seed_everything(seed)
     clock = BudgetClock(budget)
     batch = EnvBatch(task_id, config.n_envs, seed)
