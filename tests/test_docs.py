@@ -36,7 +36,7 @@ def _run(script: str, *args: str, cwd: Path) -> None:
 def test_example_scripts_make_scorable_submissions(tmp_path, script, args):
     pytest.importorskip("stable_baselines3") if "sb3" in script else None
     _run(script, *args, "--out", "policy.onnx", cwd=tmp_path)
-    record = evaluate(str(tmp_path / "policy.onnx"), "SafePendulum-v0", episodes=2)
+    record = evaluate(str(tmp_path / "policy.onnx"), "SafePendulum-v1", episodes=2)
     assert record["status"] == "ok" and all(ep["status"] == "ok" for ep in record["episodes"])
 
 

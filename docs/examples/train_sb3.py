@@ -1,7 +1,7 @@
 """Train Stable-Baselines3's PPO on a SafeBench task and write an ONNX submission.
 
-    python docs/examples/train_sb3.py --task SafePendulum-v0 --steps 50000 --out sb3_ppo.onnx
-    safebench score sb3_ppo.onnx --task SafePendulum-v0
+    python docs/examples/train_sb3.py --task SafePendulum-v1 --steps 50000 --out sb3_ppo.onnx
+    safebench score sb3_ppo.onnx --task SafePendulum-v1
 
 SB3's PPO ignores the cost: it is the unconstrained reference. The episode
 costs are still in ``info`` (``info["cost"]``, ``info["costs"]``), which is
@@ -36,7 +36,7 @@ class MeanAction(torch.nn.Module):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="SafePendulum-v0")
+    parser.add_argument("--task", default="SafePendulum-v1")
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="sb3_ppo.onnx")

@@ -1,7 +1,7 @@
 """A Lagrangian policy gradient in plain PyTorch on a SafeBench task, written as an ONNX submission.
 
-    python docs/examples/train_torch.py --task SafePendulum-v0 --iterations 50 --out lagrangian.onnx
-    safebench score lagrangian.onnx --task SafePendulum-v0
+    python docs/examples/train_torch.py --task SafePendulum-v1 --iterations 50 --out lagrangian.onnx
+    safebench score lagrangian.onnx --task SafePendulum-v1
 
 The constrained problem is ``max J_r(pi)  s.t.  J_c(pi) <= d`` with the
 episode cost summed over the task's terms and ``d`` the sum of their limits
@@ -24,7 +24,7 @@ import safebench
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="SafePendulum-v0")
+    parser.add_argument("--task", default="SafePendulum-v1")
     parser.add_argument("--iterations", type=int, default=50)
     parser.add_argument("--episodes", type=int, default=4, help="episodes per iteration")
     parser.add_argument("--seed", type=int, default=0)
