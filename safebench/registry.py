@@ -288,7 +288,7 @@ def gymnasium_spec(task: TaskSpec):
     copy (another episode length, other builder kwargs) the kwargs carry the
     differences, so ``gymnasium.make(env.spec)`` builds the same env again.
     """
-    from gymnasium.envs.registration import EnvSpec
+    from gymnasium.envs.registration import EnvSpec, WrapperSpec
 
     kwargs: dict[str, Any] = {"task_id": task.id}
     registered = _REGISTRY.get(task.id)
@@ -305,6 +305,9 @@ def gymnasium_spec(task: TaskSpec):
         kwargs=kwargs,
         # check_env in our tests is the stronger check; the passive checker only warns, at every step.
         disable_env_checker=True,
+        # gymnasium.make applies this after its TimeLimit: a longer limit there would be silently cut short.
+        additional_wrappers=(WrapperSpec("EpisodeLengthCheck", "safebench.registry:_check_time_limit", {
+            "task_id": task.id, "limit": task.max_episode_steps}),),  # fmt: skip
     )
 
 
@@ -321,11 +324,33 @@ def _register_with_gymnasium(spec: TaskSpec) -> None:
         max_episode_steps=env_spec.max_episode_steps,
         kwargs=env_spec.kwargs,
         disable_env_checker=env_spec.disable_env_checker,
+        additional_wrappers=env_spec.additional_wrappers,
     )
 
 
 def _gymnasium_entry(task_id: str, **overrides: Any):
     return make(task_id, **overrides)
+
+
+def _check_time_limit(env, task_id: str, limit: int):
+    """Refuse ``gymnasium.make(id, max_episode_steps=N)`` with N above the task's episode length.
+
+    Gymnasium's ``max_episode_steps`` only adds a ``TimeLimit`` wrapper; the env
+    truncates at its own length first, so a longer limit would be ignored
+    without a word. A shorter one works and passes.
+    """
+    import gymnasium
+
+    inner = env
+    while isinstance(inner, gymnasium.Wrapper):
+        if isinstance(inner, gymnasium.wrappers.TimeLimit) and inner._max_episode_steps > limit:
+            raise RegistryError(
+                f"task {task_id} ends its episodes at {limit} steps; gymnasium.make(..., max_episode_steps="
+                f"{inner._max_episode_steps}) cannot lengthen them: use safebench.make({task_id!r}, "
+                f"max_episode_steps={inner._max_episode_steps})"
+            )
+        inner = inner.env
+    return env
 
 
 def unregister(task_id: str) -> None:

@@ -37,6 +37,24 @@ def test_a_modified_env_spec_rebuilds_the_same_env():
     assert again.unwrapped.task_spec == env.task_spec
 
 
+def _episode_length(env) -> int:
+    env.reset(seed=0)
+    for step in range(1, 10_000):
+        _, _, terminated, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        if terminated or truncated:
+            return step
+    raise AssertionError("the episode did not end")
+
+
+def test_gymnasium_make_refuses_a_longer_episode_and_safebench_make_gives_it():
+    with pytest.raises(ValueError, match=r"ends its episodes at 200 steps.*safebench.make\('SafePendulum-v1', max_episode_steps=500\)"):
+        gym.make("safebench/SafePendulum-v1", max_episode_steps=500)
+    assert _episode_length(gym.make("safebench/SafePendulum-v1", max_episode_steps=50)) == 50  # shorter: fine
+    longer = safebench.make("SafePendulum-v1", max_episode_steps=500)
+    assert _episode_length(longer) == 500
+    assert _episode_length(gym.make(longer.spec)) == 500  # its spec carries the new length
+
+
 def test_fresh_interpreter_makes_a_task_without_importing_safebench():
     # Gymnasium 1.x resolves "module:env_id" by importing the module first (it has no plugin entry points).
     code = (
