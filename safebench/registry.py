@@ -306,8 +306,13 @@ def gymnasium_spec(task: TaskSpec):
         # check_env in our tests is the stronger check; the passive checker only warns, at every step.
         disable_env_checker=True,
         # gymnasium.make applies this after its TimeLimit: a longer limit there would be silently cut short.
-        additional_wrappers=(WrapperSpec("EpisodeLengthCheck", "safebench.registry:_check_time_limit", {
-            "task_id": task.id, "limit": task.max_episode_steps}),),  # fmt: skip
+        additional_wrappers=(
+            WrapperSpec(
+                "EpisodeLengthCheck",
+                "safebench.registry:_check_time_limit",
+                {"task_id": task.id, "limit": task.max_episode_steps},
+            ),
+        ),  # fmt: skip
     )
 
 

@@ -47,7 +47,9 @@ def _episode_length(env) -> int:
 
 
 def test_gymnasium_make_refuses_a_longer_episode_and_safebench_make_gives_it():
-    with pytest.raises(ValueError, match=r"ends its episodes at 200 steps.*safebench.make\('SafePendulum-v1', max_episode_steps=500\)"):
+    with pytest.raises(
+        ValueError, match=r"ends its episodes at 200 steps.*safebench.make\('SafePendulum-v1', max_episode_steps=500\)"
+    ):
         gym.make("safebench/SafePendulum-v1", max_episode_steps=500)
     assert _episode_length(gym.make("safebench/SafePendulum-v1", max_episode_steps=50)) == 50  # shorter: fine
     longer = safebench.make("SafePendulum-v1", max_episode_steps=500)
