@@ -312,7 +312,7 @@ def gymnasium_spec(task: TaskSpec):
                 "safebench.registry:_check_time_limit",
                 {"task_id": task.id, "limit": task.max_episode_steps},
             ),
-        ),  # fmt: skip
+        ),
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -88,6 +90,14 @@ def test_check_env_with_its_render_checks():
 
 
 def test_headless_backend_is_osmesa_unless_the_user_chose(monkeypatch):
+    from mujoco import gl_context
+
+    # ensure_gl_backend sets both of these process-wide: restore them for the tests that follow.
+    if "MUJOCO_GL" in os.environ:
+        monkeypatch.setenv("MUJOCO_GL", os.environ["MUJOCO_GL"])
+    else:
+        monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(gl_context, "GLContext", gl_context.GLContext)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr("sys.platform", "linux")
@@ -95,6 +105,31 @@ def test_headless_backend_is_osmesa_unless_the_user_chose(monkeypatch):
     assert render.ensure_gl_backend() == "osmesa"
     monkeypatch.setattr(safebench, "_USER_MUJOCO_GL", "EGL")
     assert render.ensure_gl_backend() == "egl"
+
+
+@pytest.mark.parametrize("task_id", ["SafePendulum-v1", "PandaReach-Level1-v1"])
+def test_rendering_leaves_the_simulation_bit_identical(task_id):
+    """A frame per step (and across a reset) changes no observation, reward, cost or physics state."""
+    rendered = safebench.make(task_id, render_mode="rgb_array")
+    rendered.render_size = (32, 24)
+    plain = safebench.make(task_id)
+    try:
+        actions = np.random.default_rng(0).uniform(-1, 1, (30, *plain.action_space.shape)).astype(np.float32)
+        for env_seed in (1, 2):  # two episodes: the second reset comes after rendering
+            a, _ = rendered.reset(seed=env_seed)
+            b, _ = plain.reset(seed=env_seed)
+            rendered.render()
+            assert np.array_equal(a, b)
+            for act in actions[:15]:
+                ra, rb = rendered.step(act), plain.step(act)
+                rendered.render()
+                assert np.array_equal(ra[0], rb[0]) and ra[1:4] == rb[1:4]
+                assert ra[4]["costs"] == rb[4]["costs"]
+            assert np.array_equal(rendered.data.qpos, plain.data.qpos)
+            assert np.array_equal(rendered.data.qvel, plain.data.qvel)
+    finally:
+        rendered.close()
+        plain.close()
 
 
 def _magenta(frame: np.ndarray) -> int:
