@@ -8,12 +8,9 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from safebench.cli_common import fail as _fail
+
 console = Console()
-
-
-def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def calibrate_cmd(

@@ -34,10 +34,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-
-def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
+from safebench.cli_common import fail as _fail
 
 
 def _summary_table(records: list[dict]) -> Table:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import signal
 
 import typer
-from rich.console import Console
 
+from safebench.cli_common import fail as _fail
 from safebench.registry import RegistryError
 from safebench.server.defaults import (
     DEFAULT_HOST,
@@ -43,8 +43,7 @@ def serve_cmd(
             idle_timeout=idle_timeout or None,
         )
     except (RegistryError, OSError) as exc:
-        Console(stderr=True).print(f"[red]error:[/red] {exc}", markup=True, highlight=False)
-        raise typer.Exit(2) from None
+        _fail(str(exc))
     served = "every registered task" if not task else ", ".join(task)
     typer.echo(f"dm_env_rpc server on {running.address} serving {served}", err=True)
     # SIGTERM (a supervisor, `kill`) stops as Ctrl-C does: the streams end and their worlds are closed.

@@ -17,14 +17,10 @@ from rich.markup import escape
 from rich.progress import Progress
 from rich.table import Table
 
+from safebench.cli_common import fail as _fail
 from safebench.registry import RegistryError, list_tasks, make, spec
 
 console = Console()
-
-
-def _fail(message: str) -> None:
-    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
-    raise typer.Exit(2)
 
 
 def wide(out: Console) -> Console:

@@ -32,12 +32,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from safebench.cli_common import fail as _fail
+
 console = Console()
-
-
-def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def _parse_sets(sets: list[str]) -> dict:
@@ -212,7 +209,7 @@ def train_cmd(
     from safebench.cli_tasks import check_budget, wide
     from safebench.progress import TrainingProgress, observing
     from safebench.registry import RegistryError, spec
-    from safebench.runner import RUNS, InlineExecutor, Job, SweepError, run_sweep
+    from safebench.runner import RUNS, InlineExecutor, Job, SweepError, finished, run_sweep
 
     try:
         check_budget(budget, [spec(task).id])
@@ -224,8 +221,11 @@ def train_cmd(
     if force:
         forget_job(out, job_id)
     steps = spec(task).budgets[budget].steps
-    with TrainingProgress(job.label, steps, console) as follow, observing(follow):
+    if finished(out, job_id, job) is not None:  # no bar for a job that will not run: it would sit at 0 steps
         results = run_sweep([job], out, InlineExecutor())
+    else:
+        with TrainingProgress(job.label, steps, console) as follow, observing(follow):
+            results = run_sweep([job], out, InlineExecutor())
     res = results[0]
     wide(console).print(_results_table(results, f"train: {job.label}"))
     if res.status == "failed":

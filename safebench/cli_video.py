@@ -8,10 +8,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-
-def _fail(message: str, code: int = 2):
-    Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
+from safebench.cli_common import fail as _fail
+from safebench.video import CLIP_SIZE
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -31,7 +29,9 @@ def video_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="Output file: .mp4 (H.264) or .webm (VP9)."),
     episodes: int = typer.Option(1, "--episodes", "-n", min=1, help="Evaluation episodes in the clip."),
     seed: int = typer.Option(0, "--seed", "-s", min=0, help="Root of the evaluation seeds (as in `score`)."),
-    size: str = typer.Option("320x240", "--size", help="Frame size WIDTHxHEIGHT (even numbers)."),
+    size: str = typer.Option(
+        f"{CLIP_SIZE[0]}x{CLIP_SIZE[1]}", "--size", help="Frame size WIDTHxHEIGHT (even numbers)."
+    ),
     fps: float = typer.Option(30.0, "--fps", min=1.0, help="Target frame rate (the clip plays in real time)."),
     max_steps: int = typer.Option(None, "--max-steps", min=1, help="Cut episodes at this many steps."),
     camera: str = typer.Option(None, "--camera", help="A camera of the model (default: chosen per task family)."),

@@ -34,8 +34,10 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-#: Default clip size (width, height): small enough for a leaderboard page.
-CLIP_SIZE = (240, 180)
+#: Default clip size (width, height), of ``write_clip`` and ``safebench video --size``.
+CLIP_SIZE = (320, 240)
+#: Clip size for a leaderboard page, where many clips share the screen.
+REPORT_CLIP_SIZE = (240, 180)
 #: Default target frame rate.
 CLIP_FPS = 30.0
 #: Encoder per file suffix: (codec, extra ffmpeg output options). CRF: lower is better and larger.
@@ -137,7 +139,11 @@ def write_clip(
         raise VideoError(f"task {task.id} has no rgb_array render mode (only MuJoCo tasks render)")
     env.render_mode = "rgb_array"
     env.render_size = tuple(size)
-    if camera is not None:
+    if camera is not None:  # checked here, before ffmpeg starts, not at the first frame
+        names = [env.model.camera(c).name for c in range(env.model.ncam)]
+        if camera not in names:
+            env.close()
+            raise VideoError(f"task {task.id}: no camera {camera!r}; the model has {names or 'none'}")
         env._frames.camera = camera
     render_fps = float(env.metadata.get("render_fps", fps))
     stride = max(1, round(render_fps / fps))

@@ -129,7 +129,7 @@ def test_sweep_follower_prints_each_new_iteration_once(tmp_path):
 
 
 @pytest.mark.slow
-def test_train_follows_reruns_with_force_and_exports_what_it_prints(tmp_path):
+def test_train_follows_reruns_with_force_and_exports_what_it_prints(tmp_path, monkeypatch):
     out = tmp_path / "train"
     args = ["train", "ppo_lagrangian", "--task", "SafePendulum-v0", "--out", str(out), "--set", "rollout_steps=512"]
     first = runner.invoke(app, args)
@@ -139,7 +139,11 @@ def test_train_follows_reruns_with_force_and_exports_what_it_prints(tmp_path):
     printed = {line.split(":", 1)[0]: line.split(":", 1)[1].strip() for line in first.output.splitlines()
                if line.split(":", 1)[0] in ("record", "submission", "checkpoint")}  # fmt: skip
     assert set(printed) == {"record", "submission", "checkpoint"}
-    again = runner.invoke(app, args)
+    entered = []
+    with monkeypatch.context() as m:  # a job that will not run gets no progress bar
+        m.setattr(progress.TrainingProgress, "__enter__", lambda self: entered.append(self) or self)
+        again = runner.invoke(app, args)
+    assert entered == []
     assert "finished before" in again.output and "  iter " not in again.output
     forced = runner.invoke(app, [*args, "--force"])
     assert forced.exit_code == 0 and "  iter 4" in forced.output

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from safebench.cli import app
 from safebench.evaluate import evaluate
-from safebench.video import VideoError, write_clip
+from safebench.video import CLIP_SIZE, VideoError, write_clip
 
 PENDULUM = "SafePendulum-v0"
 runner = CliRunner()
@@ -29,7 +29,7 @@ def test_clip_is_the_first_evaluation_episode(tmp_path):
     assert not list(tmp_path.glob(".*partial*"))
     meta, frames = _decode(clip.path)
     # 20 Hz control at a 10 fps target: every 2nd step, plus the reset frame.
-    assert meta["size"] == (240, 180) and meta["fps"] == pytest.approx(10.0)
+    assert meta["size"] == CLIP_SIZE and meta["fps"] == pytest.approx(10.0)
     assert len(frames) == 1 + 20 // 2
     assert not np.array_equal(frames[0], frames[-1])
     record = evaluate("random", PENDULUM, episodes=1, max_episode_steps=20)
@@ -51,6 +51,7 @@ def test_webm_and_several_episodes(tmp_path):
         ({"path": "clip.gif"}, "must end in"),
         ({"size": (241, 180)}, "even"),
         ({"task_id": "HazardGrid-v0"}, "no rgb_array render mode"),
+        ({"camera": "nope"}, "no camera 'nope'"),
     ],
 )
 def test_bad_requests_are_one_clear_error(tmp_path, kwargs, message):
