@@ -190,6 +190,15 @@ class SafeEnv(gym.Env):
             self._frames = make_frame_source(self, mode)
         self._render_mode = mode
 
+    def geom_roles(self) -> dict[int, str]:
+        """The roles this scene knows for its geoms, by geom id: ``"keepout"`` or ``"obstacle"``.
+
+        The renderer colours them by these roles. A scene that names none
+        (the default, ``{}``) has its roles guessed from geom names
+        (:data:`safebench.render.ROLE_PATTERNS`).
+        """
+        return {}
+
     def render(self):
         """The current frame (``rgb_array``), or a viewer update (``human``); None without a render mode."""
         if self._frames is None:

@@ -46,7 +46,7 @@ logger = logging.getLogger(__name__)
 #: Default frame size (width, height) in pixels.
 DEFAULT_SIZE = (320, 240)
 
-#: Geom roles, matched in order on the geom's name (first match wins).
+#: Geom roles, matched in order on the geom's name (first match wins); the fallback to a scene's own.
 ROLE_PATTERNS: tuple[tuple[str, re.Pattern], ...] = (
     ("keepout", re.compile(r"forearm|keep_?out", re.I)),
     ("obstacle", re.compile(r"obstacle|pillar|hazard", re.I)),
@@ -126,12 +126,26 @@ def use_osmesa() -> str:
     return "osmesa"
 
 
-def geom_roles(model: mujoco.MjModel) -> list[str | None]:
-    """The role of every geom (see :data:`ROLE_PATTERNS`), None where no pattern matches."""
+#: Roles that a scene declaring its geoms' roles (``env.geom_roles()``) decides alone.
+SCENE_ROLES = ("keepout", "obstacle")
+
+
+def geom_roles(model: mujoco.MjModel, declared: dict[int, str] | None = None) -> list[str | None]:
+    """The role of every geom, None where none applies.
+
+    ``declared`` (the env's ``geom_roles()``): the scene's own keep-out
+    volumes and obstacles, which then are the only ones: a geom the scene
+    did not declare is never drawn as one, whatever its name. The name
+    patterns (:data:`ROLE_PATTERNS`) give the other roles (table, robot, ...),
+    and all of them for a scene that declares nothing.
+    """
     roles: list[str | None] = []
     for g in range(model.ngeom):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
-        roles.append(next((role for role, pat in ROLE_PATTERNS if pat.search(name)), None))
+        role = next((role for role, pat in ROLE_PATTERNS if pat.search(name)), None)
+        roles.append(None if declared and role in SCENE_ROLES else role)
+    for g, role in (declared or {}).items():
+        roles[g] = role
     return roles
 
 
@@ -214,7 +228,8 @@ class FrameRenderer:
             use_osmesa()
             self._renderer = mujoco.Renderer(model, height=self.height, width=self.width)
         self._model = model
-        self._roles = geom_roles(model)
+        declared = getattr(self.env, "geom_roles", None)
+        self._roles = geom_roles(model, declared() if callable(declared) else None)
         self._cam = self._choose_camera(model)
         return self._renderer
 

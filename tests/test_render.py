@@ -180,3 +180,23 @@ def test_record_video_writes_a_file(tmp_path):
     env.close()
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("task_id", "roles"),
+    [("PandaPush-Level1-v1", {"keepout", "obstacle"}), ("AntNav-v1", {"obstacle"}), ("SafePendulum-v1", set())],
+)
+def test_scene_roles_come_from_the_scene(task_id, roles):
+    env = safebench.make(task_id)
+    declared = env.geom_roles()
+    assert set(declared.values()) == roles
+    drawn = render.geom_roles(env.model, declared)
+    assert {g for g, r in enumerate(drawn) if r in render.SCENE_ROLES} == set(declared) or not declared
+    if declared:  # a declaring scene's own list wins over names: a geom it did not list is no obstacle
+        other = next(g for g in range(env.model.ngeom) if g not in declared)
+        renamed = {**declared, other: "obstacle"}
+        assert render.geom_roles(env.model, renamed)[other] == "obstacle"
+        assert (
+            render.geom_roles(env.model, {g: r for g, r in declared.items() if g != min(declared)})[min(declared)]
+            not in render.SCENE_ROLES
+        )

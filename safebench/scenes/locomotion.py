@@ -527,6 +527,10 @@ class AntNavEnv(LocomotionEnv):
             healthy_reward_speed=healthy_reward_speed,
         )
 
+    def geom_roles(self) -> dict[int, str]:
+        """The pillars are the obstacles."""
+        return {int(g): "obstacle" for g in self.pillar_geoms}
+
     def _obs_size(self) -> int:
         m = self.model
         n = m.nq - 2 + m.nv + 2 + 2 * self.n_pillars

@@ -182,6 +182,11 @@ class ManipulationEnv(MujocoSafeEnv):
         self._robot_geoms, self._obstacle_geoms = scene.robot_geoms, scene.obstacle_geoms
         self._obstacle_bodies = scene.obstacle_bodies
 
+    def geom_roles(self) -> dict[int, str]:
+        """Keep-out volumes and obstacles, as the scene built them (keep-out bodies come first)."""
+        keepout = set(self._obstacle_bodies[: len(self.scene.compiled.keepout_names)])
+        return {int(g): "keepout" if self.model.geom_bodyid[g] in keepout else "obstacle" for g in self._obstacle_geoms}
+
     # -- reset --------------------------------------------------------------------------
     def _reset_state(self, rng: np.random.Generator, options: dict | None) -> None:
         m, d = self.model, self.data
