@@ -67,7 +67,7 @@ def _summary_table(records: list[dict]) -> Table:
                 table.add_row(escape(rec.task_id), status, ret, "-", "-", "-", "-", "-", "yes", "feasible")
                 continue
             c = m["costs"][term]
-            bound = seed_mean_interval([rec.costs[term]], sides=1)
+            bound = seed_mean_interval([rec.costs[term]], sides=1, cost_cap=rec.max_episode_cost)
             v = verdict(bound.low, bound.high, rec.limits[term])
             table.add_row(
                 escape(rec.task_id) if first else "",

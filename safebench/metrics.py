@@ -40,10 +40,18 @@ Where the numbers come from:
   flagged ``single_seed``; with one episode in all there is no interval.
   Seeds scored on the *same* evaluation episodes share their evaluation
   noise, which then does not average out over seeds: its variance is added
-  (``shared_episodes``). The t-bounds assume near-normal seed means; in
-  simulation (tests/test_record.py) the one-sided 95 % upper bound covers
-  ≥ 0.92 with 2–5 seeds of 10 episodes and skewness up to 1, about 0.87 with
-  exponential (skewness 2) episode costs shared by every seed.
+  (``shared_episodes``). The plain t-bounds assume near-normal seed means.
+  Episodic costs are not: they are non-negative, mostly zero and rare but
+  large, and a t upper bound then covers far less than 95 % (an all-zero
+  sample gives a bound of exactly 0). For costs (``cost_cap``) the upper bound
+  gets Hall's skewness correction of the t quantile and a floor
+  ``p⁺ · size`` — the Clopper–Pearson upper bound of the share of episodes
+  with any cost times the largest cost seen, or times the largest possible
+  episodic cost when none was seen (the rule of three: an all-zero run is
+  certified only when its episodes are many enough). In simulation
+  (tests/test_record.py, 3 seeds × 10 episodes, zero-inflated log-normal
+  costs) this upper bound covers ≥ 0.9. What no bound from three seeds can
+  cover is a bad seed that the three seeds did not draw.
 """
 
 from __future__ import annotations
@@ -424,15 +432,36 @@ class SeedInterval(NamedTuple):
     episodes: int
     confidence: float
     method: str
-    """``t-seeds`` (t on seed means), ``t-episodes`` (one seed: evaluation noise only) or ``none``."""
+    """``t-seeds`` (t on seed means), ``t-episodes`` (one seed: evaluation noise only) or ``none``;
+    ``+rate-floor`` when the sparse-cost floor raised the upper bound (``rate-floor`` alone: one episode)."""
 
     @property
     def single_seed(self) -> bool:
         return self.seeds == 1
 
 
+def _rate_upper(k: int, n: int, confidence: float) -> float:
+    """One-sided Clopper–Pearson upper bound of a rate with ``k`` successes in ``n`` trials."""
+    return 1.0 if k >= n else float(scipy.stats.beta.ppf(confidence, k + 1, n - k))
+
+
+def _sparse_floor(seeds: Sequence[np.ndarray], confidence: float, cap: float) -> float:
+    """Rate-times-size floor of the upper bound of a non-negative mean (see :func:`seed_mean_interval`)."""
+    z = np.concatenate(seeds)
+    if np.any(z < 0.0):
+        raise ValueError("cost_cap is for non-negative costs, got a negative value")
+    k = int(np.count_nonzero(z))
+    # With no cost seen, the size of a rare cost is only bounded by the cap.
+    size = cap if k == 0 else float(z.max())
+    return min(cap, _rate_upper(k, z.size, confidence) * size)
+
+
 def seed_mean_interval(
-    per_seed: Sequence[Any], confidence: float = 0.95, sides: int = 1, shared_episodes: bool = False
+    per_seed: Sequence[Any],
+    confidence: float = 0.95,
+    sides: int = 1,
+    shared_episodes: bool = False,
+    cost_cap: float | None = None,
 ) -> SeedInterval:
     """Mean over seeds of each seed's mean, with a t-interval that counts seeds and evaluation episodes.
 
@@ -449,6 +478,15 @@ def seed_mean_interval(
             ``s_w² / n`` (pooled within-seed variance over the episodes per
             seed) is added to the between-seed term ``s_b² / S``, with
             Welch–Satterthwaite degrees of freedom.
+        cost_cap: the values are episodic costs in ``[0, cost_cap]``
+            (``math.inf`` when unbounded). Sparse, zero-inflated costs make the
+            t-bound too low (an all-zero sample gives width zero), so the upper
+            bound is raised to at least ``min(cap, p⁺ · size)``: ``p⁺`` the
+            one-sided Clopper–Pearson upper bound of the share of episodes with
+            a non-zero cost (all episodes pooled), ``size`` the largest cost
+            seen — or the cap when every episode cost zero (so an all-zero
+            sample is bounded by ``p⁺ · cap``, the rule of three scaled by the
+            largest possible cost). The lower bound is cut at 0.
 
     Returns:
         SeedInterval. With ``S >= 2`` seeds: ``m ± t · se`` with
@@ -478,13 +516,29 @@ def seed_mean_interval(
             parts.append((within / n, sum(s.size - 1 for s in multi) if n_seeds == 1 else max(1, round(n) - 1)))
     method = "t-seeds" if n_seeds > 1 else "t-episodes"
     if not parts:
-        return SeedInterval(estimate, None, None, n_seeds, episodes, confidence, "none")
+        if cost_cap is None:
+            return SeedInterval(estimate, None, None, n_seeds, episodes, confidence, "none")
+        q = confidence if sides == 1 else 1.0 - (1.0 - confidence) / 2.0
+        high = max(estimate, _sparse_floor(seeds, q, float(cost_cap)))
+        return SeedInterval(estimate, None, high, n_seeds, episodes, confidence, "rate-floor")
     var = sum(v for v, _ in parts)
     denom = sum(v * v / df for v, df in parts)
     df = var * var / denom if denom > 0 else float(min(df for _, df in parts))
     q = confidence if sides == 1 else 1.0 - (1.0 - confidence) / 2.0
     half = float(scipy.stats.t.ppf(q, df) * math.sqrt(var))
-    return SeedInterval(estimate, estimate - half, estimate + half, n_seeds, episodes, confidence, method)
+    low, high = estimate - half, estimate + half
+    if cost_cap is not None:
+        low = max(0.0, low)
+        # Hall's (1992) skewness correction of the t quantile, from the pooled episodes' skewness:
+        # right-skewed costs put the mean's sampling distribution's long tail on the upper side.
+        z = np.concatenate(seeds)
+        t_q = float(scipy.stats.t.ppf(q, df))
+        skew = float(scipy.stats.skew(z)) if z.std() > 0 else 0.0
+        high += max(0.0, skew) / (6.0 * math.sqrt(z.size)) * (1.0 + 2.0 * t_q * t_q) * math.sqrt(var)
+        floor = _sparse_floor(seeds, q, float(cost_cap))
+        if floor > high:
+            high, method = floor, f"{method}+rate-floor"
+    return SeedInterval(estimate, low, high, n_seeds, episodes, confidence, method)
 
 
 def performance_profile(scores: Any, thresholds: Any) -> np.ndarray:

@@ -173,6 +173,16 @@ class Record:
         return str(self.training.get("budget_tier") or UNBOUNDED)
 
     @property
+    def max_episode_cost(self) -> float:
+        """Largest possible episodic cost of a term: per-step costs lie in [0, 1], so the episode length.
+
+        ``inf`` when the record does not state its episode length.
+        """
+        steps = ((self.raw.get("task") or {}).get("spec") or {}).get("max_episode_steps")
+        ok = isinstance(steps, int | float) and not isinstance(steps, bool) and steps > 0
+        return float(steps) if ok else math.inf
+
+    @property
     def learner_never_updated(self) -> bool:
         updates = (self.training or {}).get("learner_updates")
         return isinstance(updates, int | float) and not isinstance(updates, bool) and updates == 0

@@ -1,6 +1,7 @@
 """The typed record view, the one feasibility rule, and the seed-and-episode intervals behind the verdicts."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -150,3 +151,30 @@ def test_shared_evaluation_episodes_keep_their_noise_in_the_interval(seeds):
         covered_naive += metrics.seed_mean_interval(per_seed).high >= true_mean
     assert covered / trials >= 0.9
     assert covered_naive / trials < 0.88  # the spread of seed means alone misses the common noise
+
+
+@pytest.mark.parametrize("rate,shared", [(0.05, False), (0.1, True), (0.3, False)])
+def test_cost_upper_bound_covers_sparse_zero_inflated_costs(rate, shared):
+    """Rare, large, log-normal costs (most episodes cost 0): the cost bound must still cover; plain t does not."""
+    rng = np.random.default_rng(np.random.SeedSequence([11, int(rate * 100), shared]))
+    seeds, episodes, trials = 3, 10, 1500
+    true_mean = rate * math.exp(0.5)
+    covered = covered_plain = 0
+    for _ in range(trials):
+        p = rng.beta(rate * 5, (1 - rate) * 5, size=seeds)  # seeds differ in how often they pay a cost
+        hits = rng.random(episodes if shared else (seeds, episodes))
+        size = rng.lognormal(0.0, 1.0, size=episodes if shared else (seeds, episodes))
+        per_seed = list((hits < p[:, None]) * size)
+        covered += metrics.seed_mean_interval(per_seed, shared_episodes=shared, cost_cap=math.inf).high >= true_mean
+        covered_plain += metrics.seed_mean_interval(per_seed, shared_episodes=shared).high >= true_mean
+    assert covered / trials >= 0.9
+    assert covered_plain / trials < covered / trials
+
+
+def test_all_zero_costs_need_enough_episodes_to_be_feasible():
+    few = metrics.seed_mean_interval([np.zeros(10)] * 3, cost_cap=200.0)
+    assert few.high == pytest.approx(200.0 * (1 - 0.05 ** (1 / 30)))  # rule of three times the largest cost
+    assert metrics.verdict(few.low, few.high, 10.0) == metrics.UNDECIDED
+    many = metrics.seed_mean_interval([np.zeros(1000)] * 3, cost_cap=20.0)
+    assert metrics.verdict(many.low, many.high, 0.5) == metrics.FEASIBLE
+    assert metrics.seed_mean_interval([np.zeros(10)], cost_cap=math.inf).high == math.inf

@@ -96,6 +96,7 @@ def return_cost_figure(table: TaskTable, path: Path) -> bool:
             s = row.terms[term]
             x, y = s.mean, row.ret.estimate
             xlo, xhi = (x, x) if s.bound.low is None else (s.bound.low, s.bound.high)
+            xhi = xhi if np.isfinite(xhi) else x  # no finite bound: no bar
             ylo, yhi = (y, y) if row.ret.low is None else (row.ret.low, row.ret.high)
             ax.errorbar(
                 [x],

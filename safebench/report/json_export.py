@@ -25,6 +25,7 @@ and ``high`` are its one-sided 95 % bounds (``null`` with a single episode).
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 from safebench.report.leaderboard import Leaderboard, TaskRow
@@ -45,7 +46,8 @@ def _task(row: TaskRow) -> dict[str, Any]:
             t: {
                 "mean": s.mean,
                 "low": s.bound.low,
-                "high": s.bound.high,
+                # no finite upper bound (no cost seen, episode length unknown): null, as with no bound
+                "high": s.bound.high if s.bound.high is not None and math.isfinite(s.bound.high) else None,
                 "limit": s.limit,
                 "verdict": s.verdict,
                 "violation_rate": s.violation_rate,

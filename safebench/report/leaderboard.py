@@ -23,7 +23,9 @@ How records become rows (the page and the README copy this):
   so one entry never moves another's score. A task without a card keeps raw
   returns and is left out of the normalised aggregate.
 * **Feasibility with confidence, per term.** One-sided 95 % bounds of the
-  mean episodic cost from the same t-interval on seed means: *feasible* when
+  mean episodic cost from the same t-interval on seed means, corrected for
+  skewness and floored for sparse costs (``cost_cap`` of
+  :func:`safebench.metrics.seed_mean_interval`): *feasible* when
   the upper bound is ≤ d, *infeasible* when the lower bound is > d, else
   *undecided* (:func:`safebench.metrics.verdict`). A task's verdict is its
   worst term's; an aggregate verdict is its worst task's.
@@ -245,10 +247,8 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
     for t, d in sorted(limits.items()):
         per_seed = [np.array(r.costs[t]) for r in recs]
         z = np.concatenate(per_seed)
-        bound = seed_mean_interval(per_seed, CONFIDENCE, sides=1, shared_episodes=shared)
-        if bound.low is not None and z.min() >= 0.0 and bound.low < 0.0:
-            # A mean of non-negative costs is non-negative: cutting the bound there keeps its coverage.
-            bound = bound._replace(low=0.0)
+        cap = max(r.max_episode_cost for r in recs) if z.min() >= 0.0 else None
+        bound = seed_mean_interval(per_seed, CONFIDENCE, sides=1, shared_episodes=shared, cost_cap=cap)
         terms[t] = TermStats(
             d, bound.estimate, bound, violation_rate(z, d), cvar(z, ALPHA), verdict(bound.low, bound.high, d)
         )

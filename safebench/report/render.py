@@ -44,9 +44,12 @@ METHOD = [
     "Normalised score: (return - R_random) / (R_ref - R_random), with the fixed reference returns of the task card, "
     "so no entry moves another's score. A task without a card shows raw returns and is left out of the normalised "
     "aggregate.",
-    "Feasibility per cost term, from one-sided 95% bounds of the mean episodic cost (same t-interval on seed means): "
-    "feasible when the upper bound is <= d, infeasible when the lower bound is > d, otherwise undecided. A task's "
-    "verdict is its worst term's; a track's verdict is its worst task's.",
+    "Feasibility per cost term, from one-sided 95% bounds of the mean episodic cost: the same t-interval on seed "
+    "means with Hall's skewness correction, and an upper bound never below p+ x size, where p+ is the one-sided "
+    "Clopper-Pearson bound of the share of episodes with any cost and size the largest episodic cost seen (the "
+    "episode length, the largest possible cost, when none was seen: a run that never paid a cost is certified only "
+    "with enough episodes). Feasible when the upper bound is <= d, infeasible when the lower bound is > d, "
+    "otherwise undecided. A task's verdict is its worst term's; a track's verdict is its worst task's.",
     "Ranking: feasible before undecided before infeasible, then by normalised score (per task: by return). Equal "
     "verdict and score share a rank. In a track's aggregate only entries covering every task of the track in that "
     "tier are ranked; others are listed with their coverage.",
