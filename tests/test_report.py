@@ -260,7 +260,9 @@ def test_eval_only_records_and_a_task_without_costs(tmp_path):
         md,
         "## ToyFree-v0 (tier `unbounded`)\n\nno cost terms; no task card: raw returns, not in the normalised aggregate.\n",
     )
-    assert [r[1] for r in rows] == ["mine (submitted) (1 seed)", "random (1 seed)"] and rows[0][6] == "feasible"
+    # One seed: listed, not ranked (references first among the unranked rows).
+    assert [r[1] for r in rows] == ["random (1 seed)", "mine (submitted) (1 seed)"] and rows[1][6] == "feasible"
+    assert [r[0] for r in rows] == ["ref.", "-"]
     assert not result.problems
     assert "ToyFree-v0__unbounded__risk.png" not in {p.name for p in result.figures}  # nothing to draw
 
@@ -367,14 +369,19 @@ def test_configurations_ties_and_idle_learners(tmp_path):
             training=training,
         )
 
-    records = [rec("ppo_lagrangian", 0, {"learning_rate": 3e-4}), rec("ppo_lagrangian", 0, {"learning_rate": 1e-3})]
-    records += [rec("ppo", 0, {"learning_rate": 3e-4}), rec("idle", 0, {"learning_rate": 3e-4}, updates=0, ret=50.0)]
+    records = []
+    for seed in (0, 1):
+        records += [rec("ppo_lagrangian", seed, {"learning_rate": 3e-4}), rec("ppo_lagrangian", seed, {"lr": 1e-3})]
+        records += [rec("ppo", seed, {"learning_rate": 3e-4})]
+        records += [rec("idle", seed, {"learning_rate": 3e-4}, updates=0, ret=50.0)]
+    records.append(rec("lonely", 0, {"learning_rate": 3e-4}, ret=90.0))
     table = build_leaderboard(records, reps=100).tables[("ToyReach-v0", "smoke")]
     labels = {r.label: r for r in table.rows}
     variants = [r for r in table.rows if r.label.startswith("ppo_lagrangian [")]
-    assert len(variants) == 2 and all(r.seeds == 1 for r in variants)
+    assert len(variants) == 2 and all(r.seeds == 2 for r in variants)
     assert {r.rank for r in variants} | {labels["ppo"].rank} == {1}  # identical returns: one shared rank
     assert labels["idle"].rank is None and "no learner update" in labels["idle"].unranked_reason
+    assert labels["lonely"].rank is None and labels["lonely"].unranked_reason == "1 seed"
 
 
 def test_a_job_shorter_than_one_rollout_still_gets_a_training_figure(tmp_path):

@@ -10,7 +10,8 @@ How records become rows (the page and the README copy this):
 * **References are rows, not ranks.** Random, zero action, scripted
   controllers and the LP oracle are shown in every tier, marked
   ``reference``, and never ranked. An entry whose training reports zero
-  learner updates is shown unranked.
+  learner updates is shown unranked, and so is an entry with one seed on a
+  task (its interval says nothing of how another training seed would do).
 * **Tiers.** A baseline's training budget tier; a submission's tier is the
   smallest budget tier of the task whose steps its claimed budget fits,
   else ``unbounded`` (also when it claims none). Tiers are never mixed.
@@ -257,6 +258,9 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
     reason = None
     if kind == ENTRY and any(r.learner_never_updated for r in recs):
         reason = "training reports no learner update"
+    elif kind == ENTRY and len(recs) < 2:
+        # One seed's interval covers that one policy's evaluation noise, not the training seed's spread.
+        reason = "1 seed"
     norm = refs.normalise(ret.estimate) if refs.usable else None
     return TaskRow(
         task_id=task_id,

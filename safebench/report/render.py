@@ -37,7 +37,8 @@ METHOD = [
     "Entries are (submission, configuration): records are grouped by a submission's id or by the agent and the "
     "hash of its training configuration; the name is a label. The records of one entry on one task are its seeds.",
     "References (random, zero action, scripted controllers, the LP oracle) are reference rows, shown in every tier "
-    "and never ranked. An entry whose training reports no learner update is shown unranked.",
+    "and never ranked. An entry whose training reports no learner update is shown unranked, and so is an entry with "
+    "one seed on a task ('1 seed'): its interval covers one policy's evaluation noise, not the agent's.",
     "Return: mean over seeds of each seed's mean episodic return, 95% t-interval on the seed means (the seeds are "
     "the independent units, and each seed's mean carries its evaluation noise). With one seed the interval is a "
     "t-interval over its episodes (evaluation noise only) and the row is marked '1 seed'.",
