@@ -116,7 +116,7 @@ def score_cmd(
     console = Console()  # made per call so that COLUMNS and redirection are read when the command runs
     from safebench import submission
 
-    bundle, sources, missing = None, {t.id: path for t in tasks}, []
+    bundle, sources, missing, tier = None, {t.id: path for t in tasks}, [], None
     if submission.is_bundle(path):
         try:
             bundle = submission.load_bundle(path)
@@ -127,6 +127,7 @@ def score_cmd(
         if not sources:
             _fail(f"{path}: the bundle has no policy file for any of the {len(tasks)} task(s) asked for")
         tasks = [t for t in tasks if t.id in sources]
+        tier = submission.bundle_tier(bundle, [task_for(t, max_steps) for t in tasks])
     records, refused = [], []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True) as progress:
@@ -145,7 +146,7 @@ def score_cmd(
                     max_episode_steps=max_steps,
                     on_steps=lambda k, bar=bar: progress.advance(bar, k),
                     agent=None if bundle is None else bundle.name,
-                    training=None if bundle is None else submission.training_block(bundle, scored),
+                    training=None if bundle is None else submission.training_block(bundle, scored, tier),
                 )
             except PolicyRefused as exc:
                 refused.append(f"{t.id}: {exc}")  # the refusal names the file; the task is said here

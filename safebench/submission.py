@@ -42,7 +42,7 @@ import os
 import stat
 import tomllib
 import types
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -206,18 +206,44 @@ def tier_for(claimed_steps: int | None, budgets: Mapping[str, Any]) -> str:
         return UNBOUNDED
     fitting = []
     for name, budget in budgets.items():
-        steps = budget.steps if hasattr(budget, "steps") else budget.get("steps")
+        steps = _steps(budget)
         if isinstance(steps, int) and claimed_steps <= steps:
             fitting.append((steps, name))
     return min(fitting)[1] if fitting else UNBOUNDED
 
 
-def training_block(bundle: Bundle, task: Any) -> dict[str, Any]:
-    """The record's ``training`` block for one task of a bundle: the claim, its tier and the metadata."""
+def _steps(budget: Any) -> Any:
+    return budget.steps if hasattr(budget, "steps") else budget.get("steps")
+
+
+def bundle_tier(bundle: Bundle, tasks: Sequence[Any]) -> str:
+    """The one tier of a bundle on ``tasks``: the smallest tier every task's claimed budget fits.
+
+    A tier counts only if every task defines it; a task without a claim, or a
+    claim that fits no common tier, makes the bundle ``unbounded``. One tier for
+    the whole bundle keeps its tasks together, so it can be ranked on a track.
+    """
+    if not tasks or any(bundle.budget.get(t.id) is None for t in tasks):
+        return UNBOUNDED
+    common = set(tasks[0].budgets).intersection(*(set(t.budgets) for t in tasks[1:]))
+    fitting = []
+    for name in common:
+        steps = [_steps(t.budgets[name]) for t in tasks]
+        if all(isinstance(n, int) and bundle.budget[t.id] <= n for n, t in zip(steps, tasks, strict=True)):
+            fitting.append((max(steps), name))
+    return min(fitting)[1] if fitting else UNBOUNDED
+
+
+def training_block(bundle: Bundle, task: Any, tier: str | None = None) -> dict[str, Any]:
+    """The record's ``training`` block for one task of a bundle: the claim, the bundle's tier and the metadata.
+
+    ``tier`` is :func:`bundle_tier` over the tasks scored together; without it,
+    the tier of this task's claim alone.
+    """
     claimed = bundle.budget.get(task.id)
     return {
         "agent": bundle.name,
-        "budget_tier": tier_for(claimed, task.budgets),
+        "budget_tier": tier if tier is not None else tier_for(claimed, task.budgets),
         "budget_steps": claimed,
         "steps_used": claimed,
         "train_seed": None,

@@ -2,6 +2,7 @@
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,6 +93,27 @@ def test_bundle_metadata_id_and_tiers(tmp_path):
     assert submission.tier_for(None, budgets) == "unbounded"
     block = submission.training_block(bundle, spec("SafePendulum-v0"))
     assert block["budget_tier"] == "small" and block["bundle"]["url"] == "https://example.org/tiny"
+
+
+def test_a_bundle_gets_one_tier_that_every_claim_fits():
+    """Budgets differ per task: a uniform claim must still put the whole bundle in one tier."""
+    import dataclasses
+
+    from safebench.registry import Budget
+
+    a = dataclasses.replace(spec("SafePendulum-v0"), budgets={"smoke": Budget(2000), "small": Budget(20000)})
+    b = dataclasses.replace(a, id="Other-v0", budgets={"smoke": Budget(5000), "small": Budget(50000)})
+
+    def bundle(**budget):
+        return submission.Bundle(Path("."), "x", (), "", "", "", budget, {}, "0" * 16)
+
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 3000, "Other-v0": 3000}), [a, b]) == "small"
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 2000, "Other-v0": 2000}), [a, b]) == "smoke"
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 30000, "Other-v0": 10}), [a, b]) == "unbounded"
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 10}), [a, b]) == "unbounded"  # no claim for b
+    one = bundle(**{"SafePendulum-v0": 3000, "Other-v0": 3000})
+    tier = submission.bundle_tier(one, [a, b])
+    assert {submission.training_block(one, t, tier)["budget_tier"] for t in (a, b)} == {"small"}
 
 
 @pytest.mark.parametrize(
