@@ -279,10 +279,10 @@ def make_figures(
 
 
 def _ranked_scores(section: Section):
-    """(label, per-task normalised seed scores) of the section's entries that cover every normalised task."""
+    """(label, per-task normalised seed scores) of the section's ranked entries (unranked ones are not compared)."""
     out = []
     for row in section.aggregate:
-        if row.kind == REFERENCE or row.score is None or row.score_tasks < len(section.normalised_tasks):
+        if row.rank is None or row.score is None or row.score_tasks < len(section.normalised_tasks):
             continue
         label = f"{row.label} ({row.verdict})"  # a high score next to "infeasible" is not a win
         out.append((label, row, [np.array(row.cells[t].seed_norm) for t in section.normalised_tasks]))
