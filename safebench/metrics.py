@@ -37,7 +37,7 @@ Where the numbers come from:
   evaluation variance together (the usual two-stage / cluster argument: the
   seeds are the independent units). With one seed only the evaluation noise
   is left: the interval is a t-interval over that seed's episodes and is
-  flagged ``single_seed``; with one episode in all there is no interval.
+  has method ``t-episodes``; with one episode in all there is no interval.
   Seeds scored on the *same* evaluation episodes share their evaluation
   noise, which then does not average out over seeds: its variance is added
   (``shared_episodes``). The plain t-bounds assume near-normal seed means.
@@ -434,10 +434,6 @@ class SeedInterval(NamedTuple):
     method: str
     """``t-seeds`` (t on seed means), ``t-episodes`` (one seed: evaluation noise only) or ``none``;
     ``+rate-floor`` when the sparse-cost floor raised the upper bound (``rate-floor`` alone: one episode)."""
-
-    @property
-    def single_seed(self) -> bool:
-        return self.seeds == 1
 
 
 def _rate_upper(k: int, n: int, confidence: float) -> float:

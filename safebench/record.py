@@ -11,17 +11,19 @@ the leaderboard, the scorer's table — goes through this view, so that what
   bundle's id, or the agent name with a hash of its training configuration
   (two runs of one agent with different hyper-parameters are two entries);
   the agent or submission name is only the label.
-* **is_reference** — the untrained reference policies (random, zero action,
-  scripted controllers) and the LP oracle: shown as reference rows, never ranked.
+* **is_reference** — the built-in reference policies (random, zero action,
+  scripted controllers; policy format ``builtin``) and the LP oracle's
+  output: shown as reference rows, never ranked. A submitted file is never
+  one, whatever its name.
 * **tier** — the budget tier of the training run, ``unbounded`` for a
   submission whose claimed budget fits no tier or that claims none, and
   ``eval-only`` for an untrained reference.
 * **learner_never_updated** — training that reports zero learner updates
   (``training.learner_updates == 0``); such an entry is shown unranked.
 
-The view checks that the record's own ``metrics`` block agrees with its
-episodes (mean return and each term's mean cost), so a table built from
-either says the same thing.
+Reading goes through :func:`safebench.results.validate_record`, whose
+consistency check refuses a ``metrics`` block that disagrees with the
+episodes, so a table built from either says the same thing.
 """
 
 from __future__ import annotations
@@ -35,12 +37,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from safebench.metrics import within_limit
-from safebench.results import RecordError, validate_record
+from safebench.results import validate_record
 
 EVAL_ONLY = "eval-only"
 UNBOUNDED = "unbounded"
-#: Agent / policy names of reference rows: untrained references and the exact LP optimum.
-REFERENCE_AGENTS = frozenset({"random", "zero", "scripted", "lp_oracle"})
+#: Training agents whose output is a reference row: the exact LP optimum is solved, not learned.
+REFERENCE_TRAINERS = frozenset({"lp_oracle"})
 
 
 def _freeze(value: Any) -> Any:
@@ -88,8 +90,7 @@ class Record:
         eps = record["episodes"]
         returns = tuple(float(e["return"]) for e in eps)
         costs = {t: tuple(float(e["costs"][t]) for e in eps) for t in sorted(limits)}
-        metrics = record["metrics"]
-        _check_metrics(metrics, returns, costs, where)
+        metrics = record["metrics"]  # validate_record checked it against the episodes (integrity)
         policy = record["policy"]
         return cls(
             name=str(record["name"]),
@@ -140,12 +141,21 @@ class Record:
 
     @property
     def is_reference(self) -> bool:
-        return self.bundle is None and self.agent in REFERENCE_AGENTS
+        """A built-in policy (random, zero action, scripted) or the LP oracle's output, never a submitted file.
+
+        Decided by what the record says was run (the policy format, the training
+        agent), not by a name: a submitted ``scripted.onnx`` is an entry.
+        """
+        if self.bundle is not None:
+            return False
+        if self.policy_format == "builtin":
+            return True
+        return self.training is not None and self.training.get("agent") in REFERENCE_TRAINERS
 
     @property
     def config_hash(self) -> str | None:
         config = (self.training or {}).get("config")
-        return None if config is None else _canonical_hash(_thaw(config))
+        return None if config is None else _canonical_hash(thaw(config))
 
     @property
     def entry_key(self) -> str:
@@ -157,7 +167,7 @@ class Record:
         if self.training is None:
             return f"policy:{self.policy_hash[:12]}"
         if "overrides" in self.training:  # the hyper-parameters changed on top of the shipped baseline file
-            return f"{self.agent}:overrides={_canonical_hash(_thaw(self.training['overrides']))}"
+            return f"{self.agent}:overrides={_canonical_hash(thaw(self.training['overrides']))}"
         return f"{self.agent}:config={self.config_hash or 'default'}"
 
     @property
@@ -193,33 +203,10 @@ class Record:
         return csv if isinstance(csv, str) else None
 
 
-def _thaw(value: Any) -> Any:
+def thaw(value: Any) -> Any:
+    """The plain (dict / list) form of a value frozen by this view."""
     if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
+        return {k: thaw(v) for k, v in value.items()}
     if isinstance(value, tuple):
-        return [_thaw(v) for v in value]
+        return [thaw(v) for v in value]
     return value
-
-
-def _close(a: Any, b: float) -> bool:
-    return isinstance(a, int | float) and math.isclose(float(a), b, rel_tol=1e-9, abs_tol=1e-9)
-
-
-def _check_metrics(metrics: Mapping[str, Any], returns, costs, where: Any) -> None:
-    """The metrics block must say what the episodes say (a hand-edited block would mislead a table)."""
-    if "return_mean" in metrics and not _close(metrics["return_mean"], math.fsum(returns) / len(returns)):
-        raise RecordError(f"{where}: metrics.return_mean {metrics['return_mean']!r} is not the episodes' mean return")
-    per_term = metrics.get("costs") or {}
-    for term, values in costs.items():
-        block = per_term.get(term)
-        if (
-            isinstance(block, Mapping)
-            and "mean" in block
-            and not _close(block["mean"], math.fsum(values) / len(values))
-        ):
-            raise RecordError(f"{where}: metrics.costs.{term}.mean {block['mean']!r} is not the episodes' mean cost")
-
-
-def records_of(dicts) -> list[Record]:
-    """Typed views of already validated record dicts (e.g. from ``safebench.results.load_records``)."""
-    return [Record.from_dict(d) for d in dicts]

@@ -20,7 +20,7 @@ TASK = TaskSpec(
 )
 
 
-def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bundle=None):
+def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bundle=None, fmt="onnx"):
     seeds = list(range(len(costs)))
     eps = [
         {"seed": s, "return": float(s), "length": 10, "costs": {"torque": c}} for s, c in zip(seeds, costs, strict=True)
@@ -36,7 +36,7 @@ def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bun
             train["bundle"] = bundle
     return results.build_record(
         task=TASK,
-        policy={"name": agent, "hash": f"h{agent}{config}", "format": "onnx", "agent": agent if training else None},
+        policy={"name": agent, "hash": f"h{agent}{config}", "format": fmt, "agent": agent if training else None},
         seeds={"root": 0, "episodes": seeds},
         episodes=eps,
         training=train,
@@ -70,8 +70,12 @@ def test_entries_group_by_configuration_not_name():
 
 
 def test_references_tiers_and_learner_updates():
-    random = Record.from_dict(_record([0.0], agent="random", training=False))
+    random = Record.from_dict(_record([0.0], agent="random", training=False, fmt="builtin"))
     assert random.is_reference and random.tier == EVAL_ONLY
+    # A submitted file named like a reference is an entry: what was run decides, not the name.
+    impostor = Record.from_dict(_record([0.0], agent="scripted", training=False, fmt="onnx"))
+    assert not impostor.is_reference and impostor.tier == UNBOUNDED
+    assert Record.from_dict(_record([0.0], agent="lp_oracle", fmt="manifest")).is_reference
     stranger = Record.from_dict(_record([0.0], agent="mine", training=False))
     assert not stranger.is_reference and stranger.tier == UNBOUNDED
     assert Record.from_dict(_record([0.0], updates=0)).learner_never_updated
@@ -105,7 +109,7 @@ def test_seed_mean_interval_hand_worked():
     assert out.low == pytest.approx(2.0 - 2.919986 / np.sqrt(3), rel=1e-5)
     assert out.seeds == 3 and out.episodes == 6
     one = metrics.seed_mean_interval([[1.0, 3.0]])
-    assert one.single_seed and one.method == "t-episodes" and one.high > one.low
+    assert one.seeds == 1 and one.method == "t-episodes" and one.high > one.low
     lone = metrics.seed_mean_interval([[1.0]])
     assert lone.low is None and lone.high is None and lone.method == "none"
 

@@ -9,6 +9,7 @@ from typer.testing import CliRunner
 
 from safebench import results
 from safebench.cli import app
+from safebench.integrity import record_digest
 from safebench.registry import CostSpec, TaskSpec
 from safebench.report import generate_report
 
@@ -58,7 +59,8 @@ def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, sta
         policy={
             "name": f"{agent}-{seed}" if training else agent,
             "hash": f"{agent}{seed}{task.id}",
-            "format": "onnx",
+            # the reference policies are built in; anything else was a file
+            "format": "builtin" if agent in ("random", "zero", "scripted") and not training else "onnx",
             "agent": agent if training else None,
         },
         seeds={"root": seed, "episodes": seeds},
@@ -439,9 +441,10 @@ def test_a_record_whose_metrics_disagree_with_its_episodes_is_left_out_by_name(t
     path = sorted(records.glob("*.json"))[0]
     doc = json.loads(path.read_text())
     doc["metrics"]["costs"]["torque"]["mean"] = 0.0  # says feasible whatever the episodes say
+    doc["digest"] = record_digest(doc)  # re-digested, so the digest does not catch it: the consistency check must
     path.write_text(json.dumps(doc))
     result = generate_report(records, tmp_path / "out", reps=100, figures=False)
-    # The digest (or, for a re-digested edit, the metrics-vs-episodes check) names it among the problems.
-    assert any(path.name in p and ("tampered" in p or "not the episodes' mean cost" in p) for p in result.problems), result.problems
+    msg = "metrics.costs does not match the episodes"
+    assert any(path.name in p and msg in p for p in result.problems), result.problems
     (row,) = result.board.tables[("ToyReach-v0", "smoke")].rows
     assert row.seeds == 1

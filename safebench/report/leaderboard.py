@@ -67,7 +67,7 @@ from safebench.metrics import (
     verdict,
     violation_rate,
 )
-from safebench.record import EVAL_ONLY, UNBOUNDED, Record
+from safebench.record import EVAL_ONLY, UNBOUNDED, Record, thaw
 from safebench.report.cards import ReferencePoints, load_card, reference_points
 
 ALPHA = 0.9
@@ -131,10 +131,6 @@ class TaskRow:
         return self.label
 
     @property
-    def feasible(self) -> bool:
-        return self.verdict == FEASIBLE
-
-    @property
     def status(self) -> str:
         bad = {s: n for s, n in sorted(self.statuses.items()) if s != "ok"}
         if not bad:
@@ -176,10 +172,6 @@ class AggregateRow:
     @property
     def agent(self) -> str:
         return self.label
-
-    @property
-    def feasible(self) -> bool:
-        return self.verdict == FEASIBLE
 
     @property
     def status(self) -> str:
@@ -282,16 +274,8 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
         records=sorted(r.name for r in recs),
         record_paths=sorted(r.path or f"{r.name}.json" for r in recs),
         training_csvs=sorted(r.training_csv for r in recs if r.training_csv),
-        submission=_thaw(first.bundle) if first.bundle is not None else None,
+        submission=thaw(first.bundle) if first.bundle is not None else None,
     )
-
-
-def _thaw(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
-    if isinstance(value, tuple):
-        return [_thaw(v) for v in value]
-    return value
 
 
 def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int, reps: int) -> list[AggregateRow]:
@@ -441,13 +425,16 @@ def non_ok_records(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
         if rec["status"] == "ok":
             continue
         bad = [e for e in rec["episodes"] if e.get("status", "ok") != "ok"]
-        training = rec.get("training")
+        try:
+            tier = Record.from_dict(rec).tier
+        except ValueError:
+            tier = "?"  # left out of the tables; the problem list says why
         out.append(
             {
                 "name": rec["name"],
                 "task": rec["task"]["id"],
                 "agent": rec["policy"].get("agent") or rec["policy"]["name"],
-                "tier": str(training.get("budget_tier") or UNBOUNDED) if training else EVAL_ONLY,
+                "tier": tier,
                 "status": rec["status"],
                 "episodes": f"{len(bad)}/{len(rec['episodes'])}",
                 "message": next((e.get("message") for e in bad if e.get("message")), None) or "",
