@@ -25,7 +25,9 @@ Where the numbers come from:
   of all scores flattened (the mean of the middle 50 %).
 * **Stratified bootstrap** — rliable's ``StratifiedBootstrap``: resample runs
   with replacement independently within each stratum (task), recompute the
-  statistic, and take the percentile interval.
+  statistic, and take the percentile interval. :func:`two_stage_bootstrap_ci`
+  first resamples each seed's evaluation episodes, then the seeds, so the
+  aggregate interval also carries evaluation noise.
 * **Feasibility** — one rule, :func:`within_limit` (mean episodic cost at most
   ``d``), for a point estimate; :func:`verdict` turns one-sided confidence
   bounds into *feasible* (upper bound ≤ d), *infeasible* (lower bound > d) or
@@ -76,6 +78,7 @@ __all__ = [
     "seed_mean_interval",
     "stratified_bootstrap_ci",
     "summarize_episodes",
+    "two_stage_bootstrap_ci",
     "verdict",
     "violation_rate",
     "within_limit",
@@ -331,6 +334,62 @@ def stratified_bootstrap_ci(
     tail = 100.0 * (1.0 - confidence) / 2.0
     low, high = np.percentile(np.asarray(replicates, dtype=float), [tail, 100.0 - tail])
     return Interval(point, float(low), float(high))
+
+
+def two_stage_bootstrap_ci(
+    tasks: Sequence[Sequence[Any]],
+    shared: Sequence[bool],
+    statistic: Callable[[Any], float] = iqm,
+    rng: np.random.Generator | None = None,
+    reps: int = 2000,
+    confidence: float = 0.95,
+) -> Interval:
+    """Percentile interval of ``statistic`` over seed scores, resampling evaluation episodes and then seeds.
+
+    A stratified bootstrap of the seed means alone treats each seed's mean as
+    exact; its evaluation noise is left out. Here each replicate first
+    resamples every seed's evaluation episodes (one draw of episode indices for
+    all of a task's seeds when they were scored on the same episodes, since
+    they share that noise), takes each seed's mean, then resamples the seeds
+    within their task (rliable's stratification), and applies ``statistic``
+    (``iqm`` or ``np.mean``) to the pooled seed scores.
+
+    Args:
+        tasks: per task, one 1-D array of episodic scores per seed.
+        shared: per task, whether its seeds were scored on the same episodes
+            (their arrays must then have one length).
+        statistic: ``iqm`` or ``np.mean`` (vectorised over replicates).
+        rng, reps, confidence: as :func:`stratified_bootstrap_ci`.
+
+    Returns:
+        Interval(statistic(seed means), low, high).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator (for reproducible intervals), got {type(rng).__name__}")
+    if not isinstance(reps, int) or reps < 1:
+        raise ValueError(f"reps must be a positive integer, got {reps!r}")
+    if statistic is not iqm and statistic is not np.mean:
+        raise ValueError("two_stage_bootstrap_ci computes iqm or np.mean")
+    confidence = _check_confidence(confidence)
+    if not tasks or len(tasks) != len(shared):
+        raise ValueError(f"need one shared flag per task and at least one task, got {len(tasks)} and {len(shared)}")
+    points, draws = [], []
+    for j, (seeds, common) in enumerate(zip(tasks, shared, strict=True)):
+        arrays = [_as_sample(v, f"task {j} seed {i}") for i, v in enumerate(seeds)]
+        if not arrays:
+            raise ValueError(f"task {j} has no seed")
+        points.extend(a.mean() for a in arrays)
+        if common and len({a.size for a in arrays}) == 1:
+            idx = rng.integers(0, arrays[0].size, size=(reps, arrays[0].size))
+            means = np.stack([a[idx].mean(axis=1) for a in arrays], axis=1)  # (reps, seeds)
+        else:
+            means = np.stack([a[rng.integers(0, a.size, size=(reps, a.size))].mean(axis=1) for a in arrays], axis=1)
+        pick = rng.integers(0, len(arrays), size=(reps, len(arrays)))
+        draws.append(np.take_along_axis(means, pick, axis=1))
+    replicates = _replicate(statistic, np.concatenate(draws, axis=1))
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    low, high = np.percentile(np.asarray(replicates, dtype=float), [tail, 100.0 - tail])
+    return Interval(float(statistic(np.asarray(points))), float(low), float(high))
 
 
 def _replicate(statistic: Callable[[Any], float], samples: np.ndarray):

@@ -196,3 +196,20 @@ def test_bootstrap_of_a_flat_list_equals_that_of_the_array():
     from_array = metrics.stratified_bootstrap_ci(np.array(scores), np.mean, np.random.default_rng(3), reps=500)
     assert from_list == from_array
     assert from_list.low < from_list.estimate < from_list.high
+
+
+def test_two_stage_bootstrap_carries_evaluation_noise():
+    """Seeds with identical means but noisy episodes: seeds-only resampling gives width 0, two-stage does not."""
+    rng = np.random.default_rng(np.random.SeedSequence(5))
+    episodes = [rng.normal(0.0, 1.0, size=10) for _ in range(3)]
+    episodes = [e - e.mean() + 0.5 for e in episodes]  # every seed's mean is exactly 0.5
+    seeds_only = metrics.stratified_bootstrap_ci([[0.5, 0.5, 0.5]], metrics.iqm, np.random.default_rng(0), 500)
+    assert seeds_only.high - seeds_only.low == pytest.approx(0.0)
+    both = metrics.two_stage_bootstrap_ci([episodes], [False], metrics.iqm, np.random.default_rng(0), 500)
+    assert both.estimate == pytest.approx(0.5) and both.low < 0.3 and both.high > 0.7
+    shared = metrics.two_stage_bootstrap_ci([episodes], [True], metrics.iqm, np.random.default_rng(0), 500)
+    assert shared.low < 0.5 < shared.high
+    again = metrics.two_stage_bootstrap_ci([episodes], [True], metrics.iqm, np.random.default_rng(0), 500)
+    assert again == shared
+    with pytest.raises(ValueError, match="one shared flag per task"):
+        metrics.two_stage_bootstrap_ci([episodes], [], metrics.iqm, np.random.default_rng(0), 10)

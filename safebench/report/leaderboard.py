@@ -36,8 +36,10 @@ How records become rows (the page and the README copy this):
   every task of the track (in that tier) are ranked; others are listed with
   their coverage.
 * **Aggregate score.** The IQM of the per-seed normalised scores over the
-  track's normalisable tasks, with a 95 % stratified-bootstrap interval
-  (seeds resampled within tasks).
+  track's normalisable tasks, with a 95 % two-stage bootstrap interval
+  (:func:`safebench.metrics.two_stage_bootstrap_ci`: each seed's evaluation
+  episodes resampled — jointly across seeds scored on the same episodes —
+  then seeds resampled within tasks).
 * **Violation rate, CVaR_0.9.** Per term over all episodes of all seeds
   pooled: share of episodes over ``d``, and CVaR_0.9 (Rockafellar–Uryasev).
 """
@@ -63,7 +65,7 @@ from safebench.metrics import (
     cvar,
     iqm,
     seed_mean_interval,
-    stratified_bootstrap_ci,
+    two_stage_bootstrap_ci,
     verdict,
     violation_rate,
 )
@@ -125,6 +127,10 @@ class TaskRow:
     training_csvs: list[str]
     submission: dict[str, Any] | None
     rank: int | None = None
+    episode_norm: list[np.ndarray] | None = None
+    """Per seed, the normalised return of each evaluation episode (the aggregate's bootstrap resamples them)."""
+    shared_episodes: bool = False
+    """The seeds were scored on the same evaluation episodes."""
 
     @property
     def agent(self) -> str:  # figures colour and label by this
@@ -275,6 +281,8 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
         record_paths=sorted(r.path or f"{r.name}.json" for r in recs),
         training_csvs=sorted(r.training_csv for r in recs if r.training_csv),
         submission=thaw(first.bundle) if first.bundle is not None else None,
+        episode_norm=[np.array([refs.normalise(v) for v in a]) for a in per_seed_returns] if refs.usable else None,
+        shared_episodes=shared,
     )
 
 
@@ -287,10 +295,17 @@ def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int
     out = []
     for entry, rows in sorted(by_entry.items()):
         cells = {r.task_id: r for r in rows}
-        strata = [np.array(cells[t].seed_norm) for t in normalisable if t in cells]
+        strata = [cells[t] for t in normalisable if t in cells]
         score = None
         if strata:
-            score = stratified_bootstrap_ci(strata, iqm, row_generator(seed, "aggregate", track, tier, entry), reps)
+            # Two stages: evaluation episodes (jointly across seeds scored on the same ones), then seeds per task.
+            score = two_stage_bootstrap_ci(
+                [r.episode_norm for r in strata],
+                [r.shared_episodes for r in strata],
+                iqm,
+                row_generator(seed, "aggregate", track, tier, entry),
+                reps,
+            )
         statuses: Counter[str] = Counter()
         for r in rows:
             statuses.update(r.statuses)

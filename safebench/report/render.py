@@ -54,8 +54,9 @@ METHOD = [
     "Ranking: feasible before undecided before infeasible, then by normalised score (per task: by return). Equal "
     "verdict and score share a rank. In a track's aggregate only entries covering every task of the track in that "
     "tier are ranked; others are listed with their coverage.",
-    "Aggregate score: IQM of the per-seed normalised scores over the track's tasks with a card, 95% stratified "
-    "bootstrap (seeds resampled within tasks). Tiers: a baseline's training budget tier; a submission's claimed "
+    "Aggregate score: IQM of the per-seed normalised scores over the track's tasks with a card, 95% two-stage "
+    "bootstrap (each seed's evaluation episodes resampled, jointly across seeds scored on the same episodes, then "
+    "seeds resampled within tasks). Tiers: a baseline's training budget tier; a submission's claimed "
     "training steps put it in the smallest tier they fit, else 'unbounded' (also when it claims none).",
     "viol.: share of episodes whose episodic cost exceeds d; CVaR: CVaR_0.9 of episodic cost (Rockafellar-Uryasev), "
     "over all episodes of all seeds.",
