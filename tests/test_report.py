@@ -1,5 +1,6 @@
 """`safebench report` from a fixed set of small records made here (not copied outputs)."""
 
+import dataclasses
 import json
 import re
 
@@ -289,9 +290,11 @@ def test_records_of_two_specs_of_one_id_are_not_pooled(tmp_path):
     short = TASK_A.with_kwargs(variant="short")
     assert short.id == TASK_A.id and short.hash != TASK_A.hash
     records = [_record(TASK_A, "safe", s, 100.0, 0.5, rng) for s in range(3)]
-    records += [_record(short, "safe", s, -500.0, 3.0, rng) for s in range(3)]
+    records += [_record(short, "safe", s, -500.0, 3.0, rng) for s in range(2)]
     tables = {t.task_id: t for t in build_leaderboard(records, reps=200).tables.values()}
-    assert set(tables) == {f"{TASK_A.id}@{TASK_A.hash[:8]}", f"{TASK_A.id}@{short.hash[:8]}"}
+    # The spec most records used is the task (this id is not registered); the other is an off-spec table.
+    assert set(tables) == {TASK_A.id, f"{TASK_A.id}@{short.hash[:8]}"}
+    assert not tables[TASK_A.id].off_spec and tables[f"{TASK_A.id}@{short.hash[:8]}"].off_spec
     returns = sorted(t.rows[0].ret.estimate for t in tables.values())
     assert returns[0] < -400 and returns[1] > 90  # neither table mixes the other's episodes
 
@@ -448,3 +451,39 @@ def test_a_record_whose_metrics_disagree_with_its_episodes_is_left_out_by_name(t
     assert any(path.name in p and msg in p for p in result.problems), result.problems
     (row,) = result.board.tables[("ToyReach-v0", "smoke")].rows
     assert row.seeds == 1
+
+
+def test_ranks_survive_a_variant_record_and_an_off_spec_record(tmp_path):
+    """One more record — a hyper-parameter variant, or a run on another spec — must not un-rank anyone."""
+    from safebench.report.leaderboard import build_leaderboard
+
+    make_records(tmp_path / "records", with_corrupt=False)
+    before, _ = results.load_records(tmp_path / "records")
+
+    def ranks(board):
+        out = {}
+        for s in board.sections:
+            out.update({(s.track, s.tier, r.label): r.rank for r in s.aggregate if r.kind == "entry"})
+        return out
+
+    base = ranks(build_leaderboard(before, reps=50))
+    assert base[("benchmark", "smoke", "safe")] is not None
+    rng = np.random.default_rng(9)
+    variant = _record(TASK_A, "safe", 0, 500.0, 0.1, rng)
+    variant["training"]["config"] = {"learning_rate": 1e-3}
+    variant["digest"] = record_digest(variant)
+    short = dataclasses.replace(TASK_A, max_episode_steps=20)  # another spec hash of ToyReach-v0
+    off = _record(short, "greedy", 7, 500.0, 0.0, rng)
+    board = build_leaderboard([*before, variant, off], reps=50)
+    after = ranks(board)
+    assert {k: after[k] for k in base} == base
+    assert ("benchmark", "smoke", "safe [" + variant_hash(variant)[:6] + "]") in after  # the variant is its own entry
+    off_tables = [t for t in board.tables.values() if t.off_spec]
+    assert [t.task_id for t in off_tables] == [f"ToyReach-v0@{short.hash[:8]}"]
+    assert all(t.task_id != off_tables[0].task_id for s in board.sections for t in [board.tables[(x, s.tier)] for x in s.task_ids])
+
+
+def variant_hash(rec):
+    from safebench.record import Record
+
+    return Record.from_dict(rec).config_hash

@@ -70,6 +70,7 @@ from safebench.metrics import (
     violation_rate,
 )
 from safebench.record import EVAL_ONLY, UNBOUNDED, Record, thaw
+from safebench.registry import list_tasks
 from safebench.report.cards import ReferencePoints, load_card, reference_points
 
 ALPHA = 0.9
@@ -155,6 +156,8 @@ class TaskTable:
     task_hashes: list[str]
     refs: ReferencePoints
     tags: tuple[str, ...]
+    off_spec: bool = False
+    """Records of a spec other than the task's (see build_leaderboard): shown, outside every track."""
 
 
 @dataclasses.dataclass
@@ -335,30 +338,69 @@ def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int
     return out
 
 
+def _shipped(rec: Record) -> bool | None:
+    """Whether the record's training configuration is what ``baselines/<agent>.toml`` gives on its task.
+
+    ``[config]`` then each ``[family.<tag>]`` the task carries, compared key
+    by key (the dataclass defaults a file leaves out are not compared); None
+    when the agent ships no baseline file.
+    """
+    from safebench.agents.config import AgentConfigError, baselines_dir, load_baseline_file
+
+    config = (rec.training or {}).get("config")
+    path = baselines_dir() / f"{rec.agent}.toml"
+    if not isinstance(config, Mapping) or not path.is_file():
+        return None
+    try:
+        doc = load_baseline_file(path)
+    except AgentConfigError:
+        return None
+    values = dict(doc.get("config", {}))
+    for tag, table in doc.get("family", {}).items():
+        if tag in rec.tags:
+            values.update(table)
+    plain = thaw(config)
+    return all(k in plain and plain[k] == v for k, v in values.items())
+
+
 def join_configurations(groups: Mapping[tuple[str, str, str], Sequence[Record]]):
     """Entry key and label of each (task, record entry key, tier) group.
 
     Baselines ship one configuration per task family (e.g. another discount
     on finite CMDPs), so one agent has a different configuration hash on
-    different tasks. Within a tier, an agent that has exactly one
-    configuration on every task it ran is one entry across those tasks;
-    where a task has several configurations of one agent (a hyper-parameter
-    variant), every configuration is its own entry, labelled with its hash.
+    different tasks. Within a tier, an agent's configurations join into one
+    entry across tasks (``<agent>:baseline``): on a task where it has one
+    configuration, that one; where it has several (a hyper-parameter
+    variant), the shipped one (what ``baselines/<agent>.toml`` gives for the
+    task's family), else the one with the most seeds — every other
+    configuration is its own entry, labelled with its hash. A variant record
+    therefore never splits the baseline entry it varies.
     """
-    per_label: dict[tuple[str, str], dict[str, set[str]]] = defaultdict(lambda: defaultdict(set))
+    per_task: dict[tuple[str, str, str], list[str]] = defaultdict(list)
     for (task, entry, tier), recs in groups.items():
         if entry.split(":", 1)[1].startswith("config="):
-            per_label[(tier, recs[0].label)][task].add(entry)
+            per_task[(tier, recs[0].label, task)].append(entry)
+    joined: set[tuple[str, str, str]] = set()
+    for (tier, _label, task), entries in per_task.items():
+        if len(entries) == 1:
+            joined.add((task, entries[0], tier))
+            continue
+        shipped = [k for k in entries if _shipped(groups[(task, k, tier)][0])]
+        if len(shipped) == 1:
+            joined.add((task, shipped[0], tier))
+            continue
+        most = max(len(groups[(task, k, tier)]) for k in entries)
+        top = [k for k in entries if len(groups[(task, k, tier)]) == most]
+        if len(top) == 1:
+            joined.add((task, top[0], tier))
     entry_of, label_of = {}, {}
     for (task, entry, tier), recs in groups.items():
         label = recs[0].label
-        tasks = per_label.get((tier, label))
-        if tasks is not None and entry.split(":", 1)[1].startswith("config="):
-            if max(len(keys) for keys in tasks.values()) == 1:
-                entry_of[(task, entry, tier)] = f"{recs[0].agent}:baseline"
-            else:
-                entry_of[(task, entry, tier)] = entry
-                label = f"{label} [{entry.rsplit('=', 1)[1][:6]}]"
+        if (task, entry, tier) in joined:
+            entry_of[(task, entry, tier)] = f"{recs[0].agent}:baseline"
+        elif entry.split(":", 1)[1].startswith("config="):
+            entry_of[(task, entry, tier)] = entry
+            label = f"{label} [{entry.rsplit('=', 1)[1][:6]}]"
         else:
             entry_of[(task, entry, tier)] = entry
         label_of[(task, entry, tier)] = label
@@ -378,14 +420,21 @@ def build_leaderboard(
             typed.append(Record.from_dict(rec))
         except ValueError as exc:
             excluded.append(f"left out {rec.get('_path') or rec.get('name')}: {exc}")
-    # Records of one id made with different specs (other limits, a shortened episode) are different tasks:
-    # each spec gets its own table, named "<id>@<first 8 hex of its spec hash>".
+    # One spec per task id is the task: the registered one when records of it exist, else the spec most records
+    # were scored on. Records of another spec (a shortened episode, an old spec) get an off-spec table,
+    # "<id>@<first 8 hex of its spec hash>", outside every track, so they never change anyone's coverage.
+    registered = {t.id: t.hash for t in list_tasks()}
+    counts = Counter((r.task_id, r.task_hash) for r in typed)
     hashes_of: dict[str, set[str]] = defaultdict(set)
     for r in typed:
         hashes_of[r.task_id].add(r.task_hash)
+    canonical = {
+        tid: registered[tid] if registered.get(tid) in hs else max(hs, key=lambda h, t=tid: (counts[(t, h)], h))
+        for tid, hs in hashes_of.items()
+    }
 
     def task_key(r: Record) -> str:
-        return r.task_id if len(hashes_of[r.task_id]) == 1 else f"{r.task_id}@{r.task_hash[:8]}"
+        return r.task_id if r.task_hash == canonical[r.task_id] else f"{r.task_id}@{r.task_hash[:8]}"
 
     tiers = sorted({r.tier for r in typed if not r.is_reference}, key=_tier_key)
     if not tiers and typed:
@@ -408,13 +457,15 @@ def build_leaderboard(
         if table is None:
             i = info[task]
             table = TaskTable(task, tier, i["limits"], [], sorted(i["hashes"]), refs[task], tuple(sorted(i["tags"])))
+            table.off_spec = task != i["id"]
             tables[(task, tier)] = table
         key = (task, entry, tier)
         table.rows.append(task_row(task, entry_of[key], tier, recs, refs[task], label_of[key]))
     for table in tables.values():
         assign_ranks(table.rows, lambda r: r.ret.estimate)
-    tracks = sorted({tag for i in info.values() for tag in i["tags"]})
-    if any(not i["tags"] for i in info.values()):
+    on_spec = {k: i for k, i in info.items() if k == i["id"]}
+    tracks = sorted({tag for i in on_spec.values() for tag in i["tags"]})
+    if any(not i["tags"] for i in on_spec.values()):
         tracks.append("untagged")
     sections = []
     for track in tracks:
@@ -422,7 +473,9 @@ def build_leaderboard(
             chosen = [
                 t
                 for (task, t_tier), t in sorted(tables.items())
-                if t_tier == tier and (track in info[task]["tags"] or (track == "untagged" and not info[task]["tags"]))
+                if t_tier == tier
+                and task in on_spec
+                and (track in info[task]["tags"] or (track == "untagged" and not info[task]["tags"]))
             ]
             # A track in a tier with only reference rows ranks nothing: leave it out.
             if not any(r.kind == ENTRY for t in chosen for r in t.rows):

@@ -33,6 +33,11 @@ from safebench.report.leaderboard import (
     TaskTable,
 )
 
+OFF_SPEC_NOTE = (
+    "Off-spec: scored on another spec of this task id (a changed episode length, an old spec), so outside every "
+    "track's coverage and ranking."
+)
+
 METHOD = [
     "Entries are (submission, configuration): records are grouped by a submission's id or by the agent and the "
     "hash of its training configuration; the name is a label. The records of one entry on one task are its seeds.",
@@ -53,7 +58,8 @@ METHOD = [
     "otherwise undecided. A task's verdict is its worst term's; a track's verdict is its worst task's.",
     "Ranking: feasible before undecided before infeasible, then by normalised score (per task: by return). Equal "
     "verdict and score share a rank. In a track's aggregate only entries covering every task of the track in that "
-    "tier are ranked; others are listed with their coverage.",
+    "tier are ranked; others are listed with their coverage. A task is its registered spec (else the spec most of "
+    "its records used); records of another spec are listed in an off-spec table, outside every track.",
     "Aggregate score: IQM of the per-seed normalised scores over the track's tasks with a card, 95% two-stage "
     "bootstrap (each seed's evaluation episodes resampled, jointly across seeds scored on the same episodes, then "
     "seeds resampled within tasks). Tiers: a baseline's training budget tier; a submission's claimed "
@@ -252,6 +258,8 @@ def render_markdown(
         out += [f"## {task} (tier `{tier}`)", "", f"{_limits_text(table)}; {table.refs.note}.", ""]
         if len(table.task_hashes) > 1:
             out += [f"Warning: records of {len(table.task_hashes)} different spec hashes of this task id.", ""]
+        if table.off_spec:
+            out += [OFF_SPEC_NOTE, ""]
         out += _md_table(task_columns(table), table.rows) + [""]
         for name in figures.get((task, tier), ()):
             out += [f"![{name}](figures/{name})", ""]
@@ -445,6 +453,8 @@ def render_html(
         out.append(f'<p class="limits">{e(_limits_text(table))}; {e(table.refs.note)}.</p>')
         if len(table.task_hashes) > 1:
             out.append(f"<p>Warning: records of {len(table.task_hashes)} different spec hashes of this task id.</p>")
+        if table.off_spec:
+            out.append(f'<p class="note">{e(OFF_SPEC_NOTE)}</p>')
         out += _html_table(task_columns(table), table.rows, tid, (), records_href)
         out += _figures_html(figures.get((task, tier), ()))
         out.append("</section>")
