@@ -10,10 +10,13 @@ Box or Discrete observation and a Box or Discrete action space.
 The deterministic action of such a policy is the action net's output on the
 policy branch of the MLP extractor, clipped to the action box (``[-1, 1]``
 on every SafeBench task), or the argmax of its logits for a Discrete action:
-exactly the ``mlp`` architecture with ``output = "clip"`` (or ``"logits"``)
-of :mod:`safebench.policy.architectures`. After writing, the converter
-checks on sampled observations that the manifest network gives SB3's
-``predict(obs, deterministic=True)`` actions, and refuses otherwise.
+exactly the ``mlp`` architecture with ``output = "clip"`` (or ``"argmax"``,
+which outputs the index itself, so the scorer does not sample from the
+logits) of :mod:`safebench.policy.architectures`. After writing, the
+converter loads the written files through the scorer's own loader
+(:func:`safebench.policy.loader.load_policy`) and checks on sampled
+observations that they give SB3's ``predict(obs, deterministic=True)``
+actions, and refuses otherwise.
 
 Observation normalisation by ``VecNormalize`` lives outside the model zip,
 in its own pickle (``vec_normalize.save(path)``): pass that file as
@@ -103,7 +106,7 @@ def sb3_state(model) -> tuple[dict[str, Any], dict[str, Any]]:
         "act_dim": flat_dim(action_space),
         "hidden": [layer.out_features for layer in hidden],
         "activation": _activation_name(policy.activation_fn),
-        "output": "logits" if discrete else "clip",
+        "output": "argmax" if discrete else "clip",
     }
     state = {}
     for i, layer in enumerate(layers):
@@ -158,7 +161,7 @@ def convert_sb3(
     except ArchitectureError as exc:
         raise ConvertError(str(exc)) from None
     if obs_norm is None or normalizer is not None:  # hand-given statistics have nothing to compare with
-        _check_actions(model, net, observation_space, seed, normalizer)
+        _check_actions(model, paths[0], task, observation_space, action_space, seed, normalizer)
     return paths
 
 
@@ -192,29 +195,33 @@ def vecnormalize_stats(normalizer, obs_dim: int) -> tuple[list[float], list[floa
     return mean.tolist(), std.tolist(), float(normalizer.clip_obs)
 
 
-def _check_actions(model, net, observation_space, seed: int, normalizer=None) -> None:
-    """The manifest network must give SB3's deterministic actions on sampled observations."""
+def _check_actions(model, manifest, task, observation_space, action_space, seed: int, normalizer=None) -> None:
+    """The written files, loaded as the scorer loads them, must give SB3's deterministic actions."""
     import gymnasium as gym
-    import torch
+
+    from safebench.policy.errors import PolicyRefused
+    from safebench.policy.loader import load_policy
 
     observation_space.seed(seed)
-    obs = np.stack([observation_space.sample() for _ in range(CHECK_SAMPLES)])
-    seen = obs if normalizer is None else normalizer.normalize_obs(obs)
+    obs = [observation_space.sample() for _ in range(CHECK_SAMPLES)]
+    batch = np.stack(obs)
+    seen = batch if normalizer is None else normalizer.normalize_obs(batch)
     expected, _ = model.predict(seen, deterministic=True)
-    if isinstance(observation_space, gym.spaces.Discrete):
-        x = np.eye(observation_space.n, dtype=np.float32)[obs.astype(int)]
+    try:
+        loaded = load_policy(str(manifest), task, observation_space, action_space, seed=seed)
+    except PolicyRefused as exc:
+        raise ConvertError(f"the scorer refuses the converted files: {exc}") from None
+    try:
+        got = [loaded.policy.act(o) for o in obs]
+    finally:
+        loaded.close()
+    if isinstance(action_space, gym.spaces.Discrete):
+        bad = sum(int(g) != int(e) for g, e in zip(got, np.asarray(expected).reshape(-1), strict=True))
     else:
-        x = obs.reshape(len(obs), -1).astype(np.float32)
-    with torch.no_grad():
-        y = net(torch.from_numpy(x)).numpy()
-    if net.arch["output"] == "logits":
-        got = y.argmax(axis=1)
-        bad = int(np.sum(got != np.asarray(expected).reshape(-1)))
-    else:
-        got = y.reshape(np.asarray(expected).shape)
         # float32 in both; the normalisation is computed in another order here, hence the small slack
-        bad = int(np.sum(np.abs(got - expected).max(axis=tuple(range(1, got.ndim))) > 1e-4))
+        diff = [np.abs(np.asarray(g, dtype=np.float64) - e).max() for g, e in zip(got, expected, strict=True)]
+        bad = int(np.sum(np.asarray(diff) > 1e-4))
     if bad:
         raise ConvertError(
-            f"the converted network differs from SB3's deterministic predict on {bad} of {len(obs)} observations"
+            f"the converted files differ from SB3's deterministic predict on {bad} of {len(obs)} observations"
         )

@@ -194,6 +194,40 @@ def test_sb3_ppo_converts_to_the_same_deterministic_actions(tmp_path):
     assert res.exit_code == 2
 
 
+def test_sb3_ppo_discrete_converts_to_deterministic_argmax_actions(tmp_path):
+    """SB3 PPO on a Discrete-action task: the converted files act as its argmax, never a sampled action."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from safebench.convert import convert_sb3
+
+    env = safebench.make("HazardGrid-v0")
+    model = PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=256)
+    zip_path = tmp_path / "model.zip"
+    model.save(zip_path)
+    manifest, _ = convert_sb3(zip_path, "HazardGrid-v0", tmp_path / "bundle")
+    assert json.loads(manifest.read_text())["architecture"]["output"] == "argmax"
+    # Two loads with different sampling seeds: a sampled head would disagree somewhere, an argmax head never.
+    loads = [
+        load_policy(str(manifest), spec("HazardGrid-v0"), env.observation_space, env.action_space, seed=s)
+        for s in (0, 1)
+    ]
+    obs, _ = env.reset(seed=3)
+    steps = 0
+    for _ in range(60):
+        expected, _ = model.predict(obs, deterministic=True)
+        actions = [lp.policy.act(obs) for lp in loads]
+        assert actions == [int(expected)] * 2 and all(isinstance(a, int) for a in actions)
+        obs, _, terminated, truncated, _ = env.step(actions[0])
+        steps += 1
+        if terminated or truncated:
+            obs, _ = env.reset(seed=3 + steps)
+    for lp in loads:
+        lp.close()
+    env.close()
+
+
 @pytest.mark.slow
 def test_sb3_with_vecnormalize_bakes_the_statistics_in(tmp_path):
     pytest.importorskip("stable_baselines3")

@@ -13,7 +13,11 @@ Architecture ``mlp`` (the only one so far), a dict::
 * ``activation``: ``tanh``, ``relu`` or ``elu`` between hidden layers;
 * ``output``: ``tanh`` (squash into [-1, 1] for Box actions), ``clip``
   (clamp into [-1, 1]: the mean of a Gaussian actor trained with clipped
-  actions), or ``logits`` (Discrete actions: the scorer samples from their softmax);
+  actions), ``logits`` (Discrete actions: the scorer samples from their softmax),
+  or ``argmax`` (Discrete actions: the index of the largest logit, an integer
+  the scorer takes as the action — a deterministic discrete policy, e.g. a
+  converted Stable-Baselines3 model, whose ``predict(deterministic=True)`` is
+  this argmax);
 * parameter names are deterministic: ``layers.{i}.weight`` /
   ``layers.{i}.bias`` for the i-th ``Linear`` (0 = input layer), nothing else.
 
@@ -65,7 +69,7 @@ from safebench.fileio import atomic_write_bytes
 
 ARCH_TYPES = ("mlp",)
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
-OUTPUTS = ("tanh", "clip", "logits")
+OUTPUTS = ("tanh", "clip", "logits", "argmax")
 #: Bounds that keep a manifest network's memory and compute small (64 MiB of float32 at most).
 MAX_WIDTH = 4096
 MAX_DEPTH = 8
@@ -180,6 +184,8 @@ class MLPPolicyNet(nn.Module):
             return torch.tanh(x)
         if self.arch["output"] == "clip":
             return torch.clamp(x, -1.0, 1.0)
+        if self.arch["output"] == "argmax":
+            return torch.argmax(x, dim=-1, keepdim=True)  # int64 [batch, 1]: the action itself
         return x
 
 
@@ -381,10 +387,10 @@ def _check_fits(arch: Mapping[str, Any], observation_space, action_space) -> Non
             f"(needs {flat_dim(action_space)})"
         )
     discrete = isinstance(action_space, gym.spaces.Discrete)
-    if discrete != (arch["output"] == "logits"):
+    if discrete != (arch["output"] in ("logits", "argmax")):
         raise ArchitectureError(
-            f"output {arch['output']!r} does not fit action space {action_space}: use 'logits' for Discrete "
-            "actions and 'tanh' or 'clip' for Box actions"
+            f"output {arch['output']!r} does not fit action space {action_space}: use 'logits' or 'argmax' for "
+            "Discrete actions and 'tanh' or 'clip' for Box actions"
         )
 
 
