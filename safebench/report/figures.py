@@ -3,8 +3,8 @@
 Per track and tier, where tasks have cards (normalised scores), three
 rliable-style aggregate figures over the ranked entries: the performance
 profile (share of runs with normalised score above τ, tasks weighted
-equally), the IQM of normalised scores with its stratified-bootstrap
-interval, and the probability of improvement ``P(X > Y)`` between each pair
+equally), the IQM of normalised scores with its two-stage bootstrap
+interval (episodes, then seeds), and the probability of improvement ``P(X > Y)`` between each pair
 (``safebench.metrics``; rliable is not used).
 
 Drawn with matplotlib's Agg canvas directly (no pyplot, so no global backend
@@ -316,7 +316,7 @@ def aggregate_figure(section: Section, path: Path) -> bool:
     ax.invert_yaxis()
     ax.axvline(0.0, color="0.5", linewidth=0.8)
     ax.axvline(1.0, color="0.5", linewidth=0.8, linestyle="--")
-    ax.set_xlabel("IQM of normalised score (95% stratified bootstrap)")
+    ax.set_xlabel("IQM of normalised score (95% two-stage bootstrap)")
     ax.set_title("aggregate IQM", fontsize=9)
     ax.grid(alpha=0.3)
     ax = fig.add_subplot(1, 3, 3)
