@@ -122,8 +122,10 @@ def test_cli_score_prints_the_summary_and_writes_the_record(submissions, tmp_pat
         env={"COLUMNS": "160"},
     )
     assert result.exit_code == 0, result.output
-    for text in (TASK, "speed", "torque", "CVaR_0.9", "viol.", "feasible"):
+    for text in (TASK, "speed", "torque", "CVaR_0.9", "viol.", "verdict"):
         assert text in result.output
+    # two episodes certify little: each term gets a verdict from its bounds, whichever it is
+    assert any(v in result.output for v in ("feasible", "undecided", "infeasible"))
     assert len(list(tmp_path.glob("*.json"))) == 1
 
 
