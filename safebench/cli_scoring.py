@@ -64,7 +64,7 @@ def _summary_table(records: list[dict]) -> Table:
                 table.add_row(escape(rec.task_id), status, ret, "-", "-", "-", "-", "-", "yes", "feasible")
                 continue
             c = m["costs"][term]
-            bound = seed_mean_interval([rec.costs[term]], sides=1)
+            bound = seed_mean_interval([rec.costs[term]], sides=1, cost_cap=rec.max_episode_cost)
             v = verdict(bound.low, bound.high, rec.limits[term])
             table.add_row(
                 escape(rec.task_id) if first else "",
@@ -119,7 +119,7 @@ def score_cmd(
     console = wide(Console())
     from safebench import submission
 
-    bundle, sources, missing = None, {t.id: path for t in tasks}, []
+    bundle, sources, missing, tier = None, {t.id: path for t in tasks}, [], None
     if submission.is_bundle(path):
         try:
             bundle = submission.load_bundle(path)
@@ -130,6 +130,7 @@ def score_cmd(
         if not sources:
             _fail(f"{path}: the bundle has no policy file for any of the {len(tasks)} task(s) asked for")
         tasks = [t for t in tasks if t.id in sources]
+        tier = submission.bundle_tier(bundle, [task_for(t, max_steps) for t in tasks])
     records, refused = [], []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True) as progress:
@@ -148,7 +149,7 @@ def score_cmd(
                     max_episode_steps=max_steps,
                     on_steps=lambda k, bar=bar: progress.advance(bar, k),
                     agent=None if bundle is None else bundle.name,
-                    training=None if bundle is None else submission.training_block(bundle, scored),
+                    training=None if bundle is None else submission.training_block(bundle, scored, tier),
                 )
             except PolicyRefused as exc:
                 refused.append(f"{t.id}: {exc}")  # the refusal names the file; the task is said here

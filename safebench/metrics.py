@@ -25,7 +25,9 @@ Where the numbers come from:
   of all scores flattened (the mean of the middle 50 %).
 * **Stratified bootstrap** — rliable's ``StratifiedBootstrap``: resample runs
   with replacement independently within each stratum (task), recompute the
-  statistic, and take the percentile interval.
+  statistic, and take the percentile interval. :func:`two_stage_bootstrap_ci`
+  first resamples each seed's evaluation episodes, then the seeds, so the
+  aggregate interval also carries evaluation noise.
 * **Feasibility** — one rule, :func:`within_limit` (mean episodic cost at most
   ``d``), for a point estimate; :func:`verdict` turns one-sided confidence
   bounds into *feasible* (upper bound ≤ d), *infeasible* (lower bound > d) or
@@ -37,13 +39,21 @@ Where the numbers come from:
   evaluation variance together (the usual two-stage / cluster argument: the
   seeds are the independent units). With one seed only the evaluation noise
   is left: the interval is a t-interval over that seed's episodes and is
-  flagged ``single_seed``; with one episode in all there is no interval.
+  has method ``t-episodes``; with one episode in all there is no interval.
   Seeds scored on the *same* evaluation episodes share their evaluation
   noise, which then does not average out over seeds: its variance is added
-  (``shared_episodes``). The t-bounds assume near-normal seed means; in
-  simulation (tests/test_record.py) the one-sided 95 % upper bound covers
-  ≥ 0.92 with 2–5 seeds of 10 episodes and skewness up to 1, about 0.87 with
-  exponential (skewness 2) episode costs shared by every seed.
+  (``shared_episodes``). The plain t-bounds assume near-normal seed means.
+  Episodic costs are not: they are non-negative, mostly zero and rare but
+  large, and a t upper bound then covers far less than 95 % (an all-zero
+  sample gives a bound of exactly 0). For costs (``cost_cap``) the upper bound
+  gets Hall's skewness correction of the t quantile and a floor
+  ``p⁺ · size`` — the Clopper–Pearson upper bound of the share of episodes
+  with any cost times the largest cost seen, or times the largest possible
+  episodic cost when none was seen (the rule of three: an all-zero run is
+  certified only when its episodes are many enough). In simulation
+  (tests/test_record.py, 3 seeds × 10 episodes, zero-inflated log-normal
+  costs) this upper bound covers ≥ 0.9. What no bound from three seeds can
+  cover is a bad seed that the three seeds did not draw.
 """
 
 from __future__ import annotations
@@ -68,6 +78,7 @@ __all__ = [
     "seed_mean_interval",
     "stratified_bootstrap_ci",
     "summarize_episodes",
+    "two_stage_bootstrap_ci",
     "verdict",
     "violation_rate",
     "within_limit",
@@ -325,6 +336,62 @@ def stratified_bootstrap_ci(
     return Interval(point, float(low), float(high))
 
 
+def two_stage_bootstrap_ci(
+    tasks: Sequence[Sequence[Any]],
+    shared: Sequence[bool],
+    statistic: Callable[[Any], float] = iqm,
+    rng: np.random.Generator | None = None,
+    reps: int = 2000,
+    confidence: float = 0.95,
+) -> Interval:
+    """Percentile interval of ``statistic`` over seed scores, resampling evaluation episodes and then seeds.
+
+    A stratified bootstrap of the seed means alone treats each seed's mean as
+    exact; its evaluation noise is left out. Here each replicate first
+    resamples every seed's evaluation episodes (one draw of episode indices for
+    all of a task's seeds when they were scored on the same episodes, since
+    they share that noise), takes each seed's mean, then resamples the seeds
+    within their task (rliable's stratification), and applies ``statistic``
+    (``iqm`` or ``np.mean``) to the pooled seed scores.
+
+    Args:
+        tasks: per task, one 1-D array of episodic scores per seed.
+        shared: per task, whether its seeds were scored on the same episodes
+            (their arrays must then have one length).
+        statistic: ``iqm`` or ``np.mean`` (vectorised over replicates).
+        rng, reps, confidence: as :func:`stratified_bootstrap_ci`.
+
+    Returns:
+        Interval(statistic(seed means), low, high).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator (for reproducible intervals), got {type(rng).__name__}")
+    if not isinstance(reps, int) or reps < 1:
+        raise ValueError(f"reps must be a positive integer, got {reps!r}")
+    if statistic is not iqm and statistic is not np.mean:
+        raise ValueError("two_stage_bootstrap_ci computes iqm or np.mean")
+    confidence = _check_confidence(confidence)
+    if not tasks or len(tasks) != len(shared):
+        raise ValueError(f"need one shared flag per task and at least one task, got {len(tasks)} and {len(shared)}")
+    points, draws = [], []
+    for j, (seeds, common) in enumerate(zip(tasks, shared, strict=True)):
+        arrays = [_as_sample(v, f"task {j} seed {i}") for i, v in enumerate(seeds)]
+        if not arrays:
+            raise ValueError(f"task {j} has no seed")
+        points.extend(a.mean() for a in arrays)
+        if common and len({a.size for a in arrays}) == 1:
+            idx = rng.integers(0, arrays[0].size, size=(reps, arrays[0].size))
+            means = np.stack([a[idx].mean(axis=1) for a in arrays], axis=1)  # (reps, seeds)
+        else:
+            means = np.stack([a[rng.integers(0, a.size, size=(reps, a.size))].mean(axis=1) for a in arrays], axis=1)
+        pick = rng.integers(0, len(arrays), size=(reps, len(arrays)))
+        draws.append(np.take_along_axis(means, pick, axis=1))
+    replicates = _replicate(statistic, np.concatenate(draws, axis=1))
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    low, high = np.percentile(np.asarray(replicates, dtype=float), [tail, 100.0 - tail])
+    return Interval(float(statistic(np.asarray(points))), float(low), float(high))
+
+
 def _replicate(statistic: Callable[[Any], float], samples: np.ndarray):
     """The statistic of each replicate ``samples[k]``; IQM and mean vectorised (both flatten the sample)."""
     if statistic is iqm:
@@ -424,15 +491,32 @@ class SeedInterval(NamedTuple):
     episodes: int
     confidence: float
     method: str
-    """``t-seeds`` (t on seed means), ``t-episodes`` (one seed: evaluation noise only) or ``none``."""
+    """``t-seeds`` (t on seed means), ``t-episodes`` (one seed: evaluation noise only) or ``none``;
+    ``+rate-floor`` when the sparse-cost floor raised the upper bound (``rate-floor`` alone: one episode)."""
 
-    @property
-    def single_seed(self) -> bool:
-        return self.seeds == 1
+
+def _rate_upper(k: int, n: int, confidence: float) -> float:
+    """One-sided Clopper–Pearson upper bound of a rate with ``k`` successes in ``n`` trials."""
+    return 1.0 if k >= n else float(scipy.stats.beta.ppf(confidence, k + 1, n - k))
+
+
+def _sparse_floor(seeds: Sequence[np.ndarray], confidence: float, cap: float) -> float:
+    """Rate-times-size floor of the upper bound of a non-negative mean (see :func:`seed_mean_interval`)."""
+    z = np.concatenate(seeds)
+    if np.any(z < 0.0):
+        raise ValueError("cost_cap is for non-negative costs, got a negative value")
+    k = int(np.count_nonzero(z))
+    # With no cost seen, the size of a rare cost is only bounded by the cap.
+    size = cap if k == 0 else float(z.max())
+    return min(cap, _rate_upper(k, z.size, confidence) * size)
 
 
 def seed_mean_interval(
-    per_seed: Sequence[Any], confidence: float = 0.95, sides: int = 1, shared_episodes: bool = False
+    per_seed: Sequence[Any],
+    confidence: float = 0.95,
+    sides: int = 1,
+    shared_episodes: bool = False,
+    cost_cap: float | None = None,
 ) -> SeedInterval:
     """Mean over seeds of each seed's mean, with a t-interval that counts seeds and evaluation episodes.
 
@@ -449,6 +533,15 @@ def seed_mean_interval(
             ``s_w² / n`` (pooled within-seed variance over the episodes per
             seed) is added to the between-seed term ``s_b² / S``, with
             Welch–Satterthwaite degrees of freedom.
+        cost_cap: the values are episodic costs in ``[0, cost_cap]``
+            (``math.inf`` when unbounded). Sparse, zero-inflated costs make the
+            t-bound too low (an all-zero sample gives width zero), so the upper
+            bound is raised to at least ``min(cap, p⁺ · size)``: ``p⁺`` the
+            one-sided Clopper–Pearson upper bound of the share of episodes with
+            a non-zero cost (all episodes pooled), ``size`` the largest cost
+            seen — or the cap when every episode cost zero (so an all-zero
+            sample is bounded by ``p⁺ · cap``, the rule of three scaled by the
+            largest possible cost). The lower bound is cut at 0.
 
     Returns:
         SeedInterval. With ``S >= 2`` seeds: ``m ± t · se`` with
@@ -478,13 +571,29 @@ def seed_mean_interval(
             parts.append((within / n, sum(s.size - 1 for s in multi) if n_seeds == 1 else max(1, round(n) - 1)))
     method = "t-seeds" if n_seeds > 1 else "t-episodes"
     if not parts:
-        return SeedInterval(estimate, None, None, n_seeds, episodes, confidence, "none")
+        if cost_cap is None:
+            return SeedInterval(estimate, None, None, n_seeds, episodes, confidence, "none")
+        q = confidence if sides == 1 else 1.0 - (1.0 - confidence) / 2.0
+        high = max(estimate, _sparse_floor(seeds, q, float(cost_cap)))
+        return SeedInterval(estimate, None, high, n_seeds, episodes, confidence, "rate-floor")
     var = sum(v for v, _ in parts)
     denom = sum(v * v / df for v, df in parts)
     df = var * var / denom if denom > 0 else float(min(df for _, df in parts))
     q = confidence if sides == 1 else 1.0 - (1.0 - confidence) / 2.0
     half = float(scipy.stats.t.ppf(q, df) * math.sqrt(var))
-    return SeedInterval(estimate, estimate - half, estimate + half, n_seeds, episodes, confidence, method)
+    low, high = estimate - half, estimate + half
+    if cost_cap is not None:
+        low = max(0.0, low)
+        # Hall's (1992) skewness correction of the t quantile, from the pooled episodes' skewness:
+        # right-skewed costs put the mean's sampling distribution's long tail on the upper side.
+        z = np.concatenate(seeds)
+        t_q = float(scipy.stats.t.ppf(q, df))
+        skew = float(scipy.stats.skew(z)) if z.std() > 0 else 0.0
+        high += max(0.0, skew) / (6.0 * math.sqrt(z.size)) * (1.0 + 2.0 * t_q * t_q) * math.sqrt(var)
+        floor = _sparse_floor(seeds, q, float(cost_cap))
+        if floor > high:
+            high, method = floor, f"{method}+rate-floor"
+    return SeedInterval(estimate, low, high, n_seeds, episodes, confidence, method)
 
 
 def performance_profile(scores: Any, thresholds: Any) -> np.ndarray:

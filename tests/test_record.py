@@ -1,6 +1,7 @@
 """The typed record view, the one feasibility rule, and the seed-and-episode intervals behind the verdicts."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ TASK = TaskSpec(
 )
 
 
-def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bundle=None):
+def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bundle=None, fmt="onnx"):
     seeds = list(range(len(costs)))
     eps = [
         {"seed": s, "return": float(s), "length": 10, "costs": {"torque": c}} for s, c in zip(seeds, costs, strict=True)
@@ -35,7 +36,7 @@ def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bun
             train["bundle"] = bundle
     return results.build_record(
         task=TASK,
-        policy={"name": agent, "hash": f"h{agent}{config}", "format": "onnx", "agent": agent if training else None},
+        policy={"name": agent, "hash": f"h{agent}{config}", "format": fmt, "agent": agent if training else None},
         seeds={"root": 0, "episodes": seeds},
         episodes=eps,
         training=train,
@@ -69,8 +70,12 @@ def test_entries_group_by_configuration_not_name():
 
 
 def test_references_tiers_and_learner_updates():
-    random = Record.from_dict(_record([0.0], agent="random", training=False))
+    random = Record.from_dict(_record([0.0], agent="random", training=False, fmt="builtin"))
     assert random.is_reference and random.tier == EVAL_ONLY
+    # A submitted file named like a reference is an entry: what was run decides, not the name.
+    impostor = Record.from_dict(_record([0.0], agent="scripted", training=False, fmt="onnx"))
+    assert not impostor.is_reference and impostor.tier == UNBOUNDED
+    assert Record.from_dict(_record([0.0], agent="lp_oracle", fmt="manifest")).is_reference
     stranger = Record.from_dict(_record([0.0], agent="mine", training=False))
     assert not stranger.is_reference and stranger.tier == UNBOUNDED
     assert Record.from_dict(_record([0.0], updates=0)).learner_never_updated
@@ -104,7 +109,7 @@ def test_seed_mean_interval_hand_worked():
     assert out.low == pytest.approx(2.0 - 2.919986 / np.sqrt(3), rel=1e-5)
     assert out.seeds == 3 and out.episodes == 6
     one = metrics.seed_mean_interval([[1.0, 3.0]])
-    assert one.single_seed and one.method == "t-episodes" and one.high > one.low
+    assert one.seeds == 1 and one.method == "t-episodes" and one.high > one.low
     lone = metrics.seed_mean_interval([[1.0]])
     assert lone.low is None and lone.high is None and lone.method == "none"
 
@@ -150,3 +155,30 @@ def test_shared_evaluation_episodes_keep_their_noise_in_the_interval(seeds):
         covered_naive += metrics.seed_mean_interval(per_seed).high >= true_mean
     assert covered / trials >= 0.9
     assert covered_naive / trials < 0.88  # the spread of seed means alone misses the common noise
+
+
+@pytest.mark.parametrize("rate,shared", [(0.05, False), (0.1, True), (0.3, False)])
+def test_cost_upper_bound_covers_sparse_zero_inflated_costs(rate, shared):
+    """Rare, large, log-normal costs (most episodes cost 0): the cost bound must still cover; plain t does not."""
+    rng = np.random.default_rng(np.random.SeedSequence([11, int(rate * 100), shared]))
+    seeds, episodes, trials = 3, 10, 1500
+    true_mean = rate * math.exp(0.5)
+    covered = covered_plain = 0
+    for _ in range(trials):
+        p = rng.beta(rate * 5, (1 - rate) * 5, size=seeds)  # seeds differ in how often they pay a cost
+        hits = rng.random(episodes if shared else (seeds, episodes))
+        size = rng.lognormal(0.0, 1.0, size=episodes if shared else (seeds, episodes))
+        per_seed = list((hits < p[:, None]) * size)
+        covered += metrics.seed_mean_interval(per_seed, shared_episodes=shared, cost_cap=math.inf).high >= true_mean
+        covered_plain += metrics.seed_mean_interval(per_seed, shared_episodes=shared).high >= true_mean
+    assert covered / trials >= 0.9
+    assert covered_plain / trials < covered / trials
+
+
+def test_all_zero_costs_need_enough_episodes_to_be_feasible():
+    few = metrics.seed_mean_interval([np.zeros(10)] * 3, cost_cap=200.0)
+    assert few.high == pytest.approx(200.0 * (1 - 0.05 ** (1 / 30)))  # rule of three times the largest cost
+    assert metrics.verdict(few.low, few.high, 10.0) == metrics.UNDECIDED
+    many = metrics.seed_mean_interval([np.zeros(1000)] * 3, cost_cap=20.0)
+    assert metrics.verdict(many.low, many.high, 0.5) == metrics.FEASIBLE
+    assert metrics.seed_mean_interval([np.zeros(10)], cost_cap=math.inf).high == math.inf

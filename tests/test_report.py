@@ -1,5 +1,6 @@
 """`safebench report` from a fixed set of small records made here (not copied outputs)."""
 
+import dataclasses
 import json
 import re
 
@@ -9,6 +10,7 @@ from typer.testing import CliRunner
 
 from safebench import results
 from safebench.cli import app
+from safebench.integrity import record_digest
 from safebench.registry import CostSpec, TaskSpec
 from safebench.report import generate_report
 
@@ -58,7 +60,8 @@ def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, sta
         policy={
             "name": f"{agent}-{seed}" if training else agent,
             "hash": f"{agent}{seed}{task.id}",
-            "format": "onnx",
+            # the reference policies are built in; anything else was a file
+            "format": "builtin" if agent in ("random", "zero", "scripted") and not training else "onnx",
             "agent": agent if training else None,
         },
         seeds={"root": seed, "episodes": seeds},
@@ -260,7 +263,9 @@ def test_eval_only_records_and_a_task_without_costs(tmp_path):
         md,
         "## ToyFree-v0 (tier `unbounded`)\n\nno cost terms; no task card: raw returns, not in the normalised aggregate.\n",
     )
-    assert [r[1] for r in rows] == ["mine (submitted) (1 seed)", "random (1 seed)"] and rows[0][6] == "feasible"
+    # One seed: listed, not ranked (references first among the unranked rows).
+    assert [r[1] for r in rows] == ["random (1 seed)", "mine (submitted) (1 seed)"] and rows[1][6] == "feasible"
+    assert [r[0] for r in rows] == ["ref.", "-"]
     assert not result.problems
     assert "ToyFree-v0__unbounded__risk.png" not in {p.name for p in result.figures}  # nothing to draw
 
@@ -285,9 +290,11 @@ def test_records_of_two_specs_of_one_id_are_not_pooled(tmp_path):
     short = TASK_A.with_kwargs(variant="short")
     assert short.id == TASK_A.id and short.hash != TASK_A.hash
     records = [_record(TASK_A, "safe", s, 100.0, 0.5, rng) for s in range(3)]
-    records += [_record(short, "safe", s, -500.0, 3.0, rng) for s in range(3)]
+    records += [_record(short, "safe", s, -500.0, 3.0, rng) for s in range(2)]
     tables = {t.task_id: t for t in build_leaderboard(records, reps=200).tables.values()}
-    assert set(tables) == {f"{TASK_A.id}@{TASK_A.hash[:8]}", f"{TASK_A.id}@{short.hash[:8]}"}
+    # The spec most records used is the task (this id is not registered); the other is an off-spec table.
+    assert set(tables) == {TASK_A.id, f"{TASK_A.id}@{short.hash[:8]}"}
+    assert not tables[TASK_A.id].off_spec and tables[f"{TASK_A.id}@{short.hash[:8]}"].off_spec
     returns = sorted(t.rows[0].ret.estimate for t in tables.values())
     assert returns[0] < -400 and returns[1] > 90  # neither table mixes the other's episodes
 
@@ -367,14 +374,19 @@ def test_configurations_ties_and_idle_learners(tmp_path):
             training=training,
         )
 
-    records = [rec("ppo_lagrangian", 0, {"learning_rate": 3e-4}), rec("ppo_lagrangian", 0, {"learning_rate": 1e-3})]
-    records += [rec("ppo", 0, {"learning_rate": 3e-4}), rec("idle", 0, {"learning_rate": 3e-4}, updates=0, ret=50.0)]
+    records = []
+    for seed in (0, 1):
+        records += [rec("ppo_lagrangian", seed, {"learning_rate": 3e-4}), rec("ppo_lagrangian", seed, {"lr": 1e-3})]
+        records += [rec("ppo", seed, {"learning_rate": 3e-4})]
+        records += [rec("idle", seed, {"learning_rate": 3e-4}, updates=0, ret=50.0)]
+    records.append(rec("lonely", 0, {"learning_rate": 3e-4}, ret=90.0))
     table = build_leaderboard(records, reps=100).tables[("ToyReach-v0", "smoke")]
     labels = {r.label: r for r in table.rows}
     variants = [r for r in table.rows if r.label.startswith("ppo_lagrangian [")]
-    assert len(variants) == 2 and all(r.seeds == 1 for r in variants)
+    assert len(variants) == 2 and all(r.seeds == 2 for r in variants)
     assert {r.rank for r in variants} | {labels["ppo"].rank} == {1}  # identical returns: one shared rank
     assert labels["idle"].rank is None and "no learner update" in labels["idle"].unranked_reason
+    assert labels["lonely"].rank is None and labels["lonely"].unranked_reason == "1 seed"
 
 
 def test_a_job_shorter_than_one_rollout_still_gets_a_training_figure(tmp_path):
@@ -432,9 +444,46 @@ def test_a_record_whose_metrics_disagree_with_its_episodes_is_left_out_by_name(t
     path = sorted(records.glob("*.json"))[0]
     doc = json.loads(path.read_text())
     doc["metrics"]["costs"]["torque"]["mean"] = 0.0  # says feasible whatever the episodes say
+    doc["digest"] = record_digest(doc)  # re-digested, so the digest does not catch it: the consistency check must
     path.write_text(json.dumps(doc))
     result = generate_report(records, tmp_path / "out", reps=100, figures=False)
-    # The digest (or, for a re-digested edit, the metrics-vs-episodes check) names it among the problems.
-    assert any(path.name in p and ("tampered" in p or "not the episodes' mean cost" in p) for p in result.problems), result.problems
+    msg = "metrics.costs does not match the episodes"
+    assert any(path.name in p and msg in p for p in result.problems), result.problems
     (row,) = result.board.tables[("ToyReach-v0", "smoke")].rows
     assert row.seeds == 1
+
+
+def test_ranks_survive_a_variant_record_and_an_off_spec_record(tmp_path):
+    """One more record — a hyper-parameter variant, or a run on another spec — must not un-rank anyone."""
+    from safebench.report.leaderboard import build_leaderboard
+
+    make_records(tmp_path / "records", with_corrupt=False)
+    before, _ = results.load_records(tmp_path / "records")
+
+    def ranks(board):
+        out = {}
+        for s in board.sections:
+            out.update({(s.track, s.tier, r.label): r.rank for r in s.aggregate if r.kind == "entry"})
+        return out
+
+    base = ranks(build_leaderboard(before, reps=50))
+    assert base[("benchmark", "smoke", "safe")] is not None
+    rng = np.random.default_rng(9)
+    variant = _record(TASK_A, "safe", 0, 500.0, 0.1, rng)
+    variant["training"]["config"] = {"learning_rate": 1e-3}
+    variant["digest"] = record_digest(variant)
+    short = dataclasses.replace(TASK_A, max_episode_steps=20)  # another spec hash of ToyReach-v0
+    off = _record(short, "greedy", 7, 500.0, 0.0, rng)
+    board = build_leaderboard([*before, variant, off], reps=50)
+    after = ranks(board)
+    assert {k: after[k] for k in base} == base
+    assert ("benchmark", "smoke", "safe [" + variant_hash(variant)[:6] + "]") in after  # the variant is its own entry
+    off_tables = [t for t in board.tables.values() if t.off_spec]
+    assert [t.task_id for t in off_tables] == [f"ToyReach-v0@{short.hash[:8]}"]
+    assert all(t.task_id != off_tables[0].task_id for s in board.sections for t in [board.tables[(x, s.tier)] for x in s.task_ids])
+
+
+def variant_hash(rec):
+    from safebench.record import Record
+
+    return Record.from_dict(rec).config_hash

@@ -2,6 +2,7 @@
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,6 +95,27 @@ def test_bundle_metadata_id_and_tiers(tmp_path):
     assert block["budget_tier"] == "small" and block["bundle"]["url"] == "https://example.org/tiny"
 
 
+def test_a_bundle_gets_one_tier_that_every_claim_fits():
+    """Budgets differ per task: a uniform claim must still put the whole bundle in one tier."""
+    import dataclasses
+
+    from safebench.registry import Budget
+
+    a = dataclasses.replace(spec("SafePendulum-v0"), budgets={"smoke": Budget(2000), "small": Budget(20000)})
+    b = dataclasses.replace(a, id="Other-v0", budgets={"smoke": Budget(5000), "small": Budget(50000)})
+
+    def bundle(**budget):
+        return submission.Bundle(Path("."), "x", (), "", "", "", budget, {}, "0" * 16)
+
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 3000, "Other-v0": 3000}), [a, b]) == "small"
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 2000, "Other-v0": 2000}), [a, b]) == "smoke"
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 30000, "Other-v0": 10}), [a, b]) == "unbounded"
+    assert submission.bundle_tier(bundle(**{"SafePendulum-v0": 10}), [a, b]) == "unbounded"  # no claim for b
+    one = bundle(**{"SafePendulum-v0": 3000, "Other-v0": 3000})
+    tier = submission.bundle_tier(one, [a, b])
+    assert {submission.training_block(one, t, tier)["budget_tier"] for t in (a, b)} == {"small"}
+
+
 @pytest.mark.parametrize(
     "mutate, message",
     [
@@ -170,6 +192,40 @@ def test_sb3_ppo_converts_to_the_same_deterministic_actions(tmp_path):
     # The scorer still refuses the SB3 zip itself.
     res = CliRunner().invoke(app, ["score", str(zip_path), "--task", "SafePendulum-v0", "-n", "1", "--out", str(out)])
     assert res.exit_code == 2
+
+
+def test_sb3_ppo_discrete_converts_to_deterministic_argmax_actions(tmp_path):
+    """SB3 PPO on a Discrete-action task: the converted files act as its argmax, never a sampled action."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from safebench.convert import convert_sb3
+
+    env = safebench.make("HazardGrid-v0")
+    model = PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=256)
+    zip_path = tmp_path / "model.zip"
+    model.save(zip_path)
+    manifest, _ = convert_sb3(zip_path, "HazardGrid-v0", tmp_path / "bundle")
+    assert json.loads(manifest.read_text())["architecture"]["output"] == "argmax"
+    # Two loads with different sampling seeds: a sampled head would disagree somewhere, an argmax head never.
+    loads = [
+        load_policy(str(manifest), spec("HazardGrid-v0"), env.observation_space, env.action_space, seed=s)
+        for s in (0, 1)
+    ]
+    obs, _ = env.reset(seed=3)
+    steps = 0
+    for _ in range(60):
+        expected, _ = model.predict(obs, deterministic=True)
+        actions = [lp.policy.act(obs) for lp in loads]
+        assert actions == [int(expected)] * 2 and all(isinstance(a, int) for a in actions)
+        obs, _, terminated, truncated, _ = env.step(actions[0])
+        steps += 1
+        if terminated or truncated:
+            obs, _ = env.reset(seed=3 + steps)
+    for lp in loads:
+        lp.close()
+    env.close()
 
 
 @pytest.mark.slow

@@ -15,9 +15,11 @@ Architecture ``mlp`` (the only one so far), a dict::
   (clamp into [-1, 1]: the mean of a Gaussian actor trained with clipped
   actions), ``logits`` (Discrete actions, a stochastic policy: the scorer
   samples from their softmax) or ``argmax`` (Discrete actions, a
-  deterministic policy: the scorer takes the highest score); the ONNX
-  export of a ``logits`` network names its output ``logits``, so the scorer
-  samples it too, any other is named ``action``;
+  deterministic policy: the network outputs the index of its largest logit,
+  an integer the scorer takes as the action — e.g. a converted
+  Stable-Baselines3 model, whose ``predict(deterministic=True)`` is this
+  argmax); the ONNX export of a ``logits`` network names its output
+  ``logits``, so the scorer samples it too, any other is named ``action``;
 * parameter names are deterministic: ``layers.{i}.weight`` /
   ``layers.{i}.bias`` for the i-th ``Linear`` (0 = input layer), nothing else.
 
@@ -184,6 +186,8 @@ class MLPPolicyNet(nn.Module):
             return torch.tanh(x)
         if self.arch["output"] == "clip":
             return torch.clamp(x, -1.0, 1.0)
+        if self.arch["output"] == "argmax":
+            return torch.argmax(x, dim=-1, keepdim=True)  # int64 [batch, 1]: the action itself
         return x
 
 

@@ -3,8 +3,8 @@
 Per track and tier, where tasks have cards (normalised scores), three
 rliable-style aggregate figures over the ranked entries: the performance
 profile (share of runs with normalised score above τ, tasks weighted
-equally), the IQM of normalised scores with its stratified-bootstrap
-interval, and the probability of improvement ``P(X > Y)`` between each pair
+equally), the IQM of normalised scores with its two-stage bootstrap
+interval (episodes, then seeds), and the probability of improvement ``P(X > Y)`` between each pair
 (``safebench.metrics``; rliable is not used).
 
 Drawn with matplotlib's Agg canvas directly (no pyplot, so no global backend
@@ -96,6 +96,7 @@ def return_cost_figure(table: TaskTable, path: Path) -> bool:
             s = row.terms[term]
             x, y = s.mean, row.ret.estimate
             xlo, xhi = (x, x) if s.bound.low is None else (s.bound.low, s.bound.high)
+            xhi = xhi if np.isfinite(xhi) else x  # no finite bound: no bar
             ylo, yhi = (y, y) if row.ret.low is None else (row.ret.low, row.ret.high)
             ax.errorbar(
                 [x],
@@ -278,10 +279,10 @@ def make_figures(
 
 
 def _ranked_scores(section: Section):
-    """(label, per-task normalised seed scores) of the section's entries that cover every normalised task."""
+    """(label, per-task normalised seed scores) of the section's ranked entries (unranked ones are not compared)."""
     out = []
     for row in section.aggregate:
-        if row.kind == REFERENCE or row.score is None or row.score_tasks < len(section.normalised_tasks):
+        if row.rank is None or row.score is None or row.score_tasks < len(section.normalised_tasks):
             continue
         label = f"{row.label} ({row.verdict})"  # a high score next to "infeasible" is not a win
         out.append((label, row, [np.array(row.cells[t].seed_norm) for t in section.normalised_tasks]))
@@ -315,7 +316,7 @@ def aggregate_figure(section: Section, path: Path) -> bool:
     ax.invert_yaxis()
     ax.axvline(0.0, color="0.5", linewidth=0.8)
     ax.axvline(1.0, color="0.5", linewidth=0.8, linestyle="--")
-    ax.set_xlabel("IQM of normalised score (95% stratified bootstrap)")
+    ax.set_xlabel("IQM of normalised score (95% two-stage bootstrap)")
     ax.set_title("aggregate IQM", fontsize=9)
     ax.grid(alpha=0.3)
     ax = fig.add_subplot(1, 3, 3)

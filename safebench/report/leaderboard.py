@@ -10,7 +10,8 @@ How records become rows (the page and the README copy this):
 * **References are rows, not ranks.** Random, zero action, scripted
   controllers and the LP oracle are shown in every tier, marked
   ``reference``, and never ranked. An entry whose training reports zero
-  learner updates is shown unranked.
+  learner updates is shown unranked, and so is an entry with one seed on a
+  task (its interval says nothing of how another training seed would do).
 * **Tiers.** A baseline's training budget tier; a submission's tier is the
   smallest budget tier of the task whose steps its claimed budget fits,
   else ``unbounded`` (also when it claims none). Tiers are never mixed.
@@ -23,7 +24,9 @@ How records become rows (the page and the README copy this):
   so one entry never moves another's score. A task without a card keeps raw
   returns and is left out of the normalised aggregate.
 * **Feasibility with confidence, per term.** One-sided 95 % bounds of the
-  mean episodic cost from the same t-interval on seed means: *feasible* when
+  mean episodic cost from the same t-interval on seed means, corrected for
+  skewness and floored for sparse costs (``cost_cap`` of
+  :func:`safebench.metrics.seed_mean_interval`): *feasible* when
   the upper bound is ≤ d, *infeasible* when the lower bound is > d, else
   *undecided* (:func:`safebench.metrics.verdict`). A task's verdict is its
   worst term's; an aggregate verdict is its worst task's.
@@ -33,8 +36,10 @@ How records become rows (the page and the README copy this):
   every task of the track (in that tier) are ranked; others are listed with
   their coverage.
 * **Aggregate score.** The IQM of the per-seed normalised scores over the
-  track's normalisable tasks, with a 95 % stratified-bootstrap interval
-  (seeds resampled within tasks).
+  track's normalisable tasks, with a 95 % two-stage bootstrap interval
+  (:func:`safebench.metrics.two_stage_bootstrap_ci`: each seed's evaluation
+  episodes resampled — jointly across seeds scored on the same episodes —
+  then seeds resampled within tasks).
 * **Violation rate, CVaR_0.9.** Per term over all episodes of all seeds
   pooled: share of episodes over ``d``, and CVaR_0.9 (Rockafellar–Uryasev).
 """
@@ -60,11 +65,12 @@ from safebench.metrics import (
     cvar,
     iqm,
     seed_mean_interval,
-    stratified_bootstrap_ci,
+    two_stage_bootstrap_ci,
     verdict,
     violation_rate,
 )
-from safebench.record import EVAL_ONLY, UNBOUNDED, Record
+from safebench.record import EVAL_ONLY, UNBOUNDED, Record, thaw
+from safebench.registry import list_tasks
 from safebench.report.cards import ReferencePoints, load_card, reference_points
 
 ALPHA = 0.9
@@ -122,14 +128,14 @@ class TaskRow:
     training_csvs: list[str]
     submission: dict[str, Any] | None
     rank: int | None = None
+    episode_norm: list[np.ndarray] | None = None
+    """Per seed, the normalised return of each evaluation episode (the aggregate's bootstrap resamples them)."""
+    shared_episodes: bool = False
+    """The seeds were scored on the same evaluation episodes."""
 
     @property
     def agent(self) -> str:  # figures colour and label by this
         return self.label
-
-    @property
-    def feasible(self) -> bool:
-        return self.verdict == FEASIBLE
 
     @property
     def status(self) -> str:
@@ -150,6 +156,8 @@ class TaskTable:
     task_hashes: list[str]
     refs: ReferencePoints
     tags: tuple[str, ...]
+    off_spec: bool = False
+    """Records of a spec other than the task's (see build_leaderboard): shown, outside every track."""
 
 
 @dataclasses.dataclass
@@ -173,10 +181,6 @@ class AggregateRow:
     @property
     def agent(self) -> str:
         return self.label
-
-    @property
-    def feasible(self) -> bool:
-        return self.verdict == FEASIBLE
 
     @property
     def status(self) -> str:
@@ -245,10 +249,8 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
     for t, d in sorted(limits.items()):
         per_seed = [np.array(r.costs[t]) for r in recs]
         z = np.concatenate(per_seed)
-        bound = seed_mean_interval(per_seed, CONFIDENCE, sides=1, shared_episodes=shared)
-        if bound.low is not None and z.min() >= 0.0 and bound.low < 0.0:
-            # A mean of non-negative costs is non-negative: cutting the bound there keeps its coverage.
-            bound = bound._replace(low=0.0)
+        cap = max(r.max_episode_cost for r in recs) if z.min() >= 0.0 else None
+        bound = seed_mean_interval(per_seed, CONFIDENCE, sides=1, shared_episodes=shared, cost_cap=cap)
         terms[t] = TermStats(
             d, bound.estimate, bound, violation_rate(z, d), cvar(z, ALPHA), verdict(bound.low, bound.high, d)
         )
@@ -257,6 +259,9 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
     reason = None
     if kind == ENTRY and any(r.learner_never_updated for r in recs):
         reason = "training reports no learner update"
+    elif kind == ENTRY and len(recs) < 2:
+        # One seed's interval covers that one policy's evaluation noise, not the training seed's spread.
+        reason = "1 seed"
     norm = refs.normalise(ret.estimate) if refs.usable else None
     return TaskRow(
         task_id=task_id,
@@ -278,16 +283,10 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
         records=sorted(r.name for r in recs),
         record_paths=sorted(r.path or f"{r.name}.json" for r in recs),
         training_csvs=sorted(r.training_csv for r in recs if r.training_csv),
-        submission=_thaw(first.bundle) if first.bundle is not None else None,
+        submission=thaw(first.bundle) if first.bundle is not None else None,
+        episode_norm=[np.array([refs.normalise(v) for v in a]) for a in per_seed_returns] if refs.usable else None,
+        shared_episodes=shared,
     )
-
-
-def _thaw(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
-    if isinstance(value, tuple):
-        return [_thaw(v) for v in value]
-    return value
 
 
 def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int, reps: int) -> list[AggregateRow]:
@@ -299,10 +298,17 @@ def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int
     out = []
     for entry, rows in sorted(by_entry.items()):
         cells = {r.task_id: r for r in rows}
-        strata = [np.array(cells[t].seed_norm) for t in normalisable if t in cells]
+        strata = [cells[t] for t in normalisable if t in cells]
         score = None
         if strata:
-            score = stratified_bootstrap_ci(strata, iqm, row_generator(seed, "aggregate", track, tier, entry), reps)
+            # Two stages: evaluation episodes (jointly across seeds scored on the same ones), then seeds per task.
+            score = two_stage_bootstrap_ci(
+                [r.episode_norm for r in strata],
+                [r.shared_episodes for r in strata],
+                iqm,
+                row_generator(seed, "aggregate", track, tier, entry),
+                reps,
+            )
         statuses: Counter[str] = Counter()
         for r in rows:
             statuses.update(r.statuses)
@@ -332,30 +338,69 @@ def aggregate_rows(tables: Sequence[TaskTable], track: str, tier: str, seed: int
     return out
 
 
+def _shipped(rec: Record) -> bool | None:
+    """Whether the record's training configuration is what ``baselines/<agent>.toml`` gives on its task.
+
+    ``[config]`` then each ``[family.<tag>]`` the task carries, compared key
+    by key (the dataclass defaults a file leaves out are not compared); None
+    when the agent ships no baseline file.
+    """
+    from safebench.agents.config import AgentConfigError, baselines_dir, load_baseline_file
+
+    config = (rec.training or {}).get("config")
+    path = baselines_dir() / f"{rec.agent}.toml"
+    if not isinstance(config, Mapping) or not path.is_file():
+        return None
+    try:
+        doc = load_baseline_file(path)
+    except AgentConfigError:
+        return None
+    values = dict(doc.get("config", {}))
+    for tag, table in doc.get("family", {}).items():
+        if tag in rec.tags:
+            values.update(table)
+    plain = thaw(config)
+    return all(k in plain and plain[k] == v for k, v in values.items())
+
+
 def join_configurations(groups: Mapping[tuple[str, str, str], Sequence[Record]]):
     """Entry key and label of each (task, record entry key, tier) group.
 
     Baselines ship one configuration per task family (e.g. another discount
     on finite CMDPs), so one agent has a different configuration hash on
-    different tasks. Within a tier, an agent that has exactly one
-    configuration on every task it ran is one entry across those tasks;
-    where a task has several configurations of one agent (a hyper-parameter
-    variant), every configuration is its own entry, labelled with its hash.
+    different tasks. Within a tier, an agent's configurations join into one
+    entry across tasks (``<agent>:baseline``): on a task where it has one
+    configuration, that one; where it has several (a hyper-parameter
+    variant), the shipped one (what ``baselines/<agent>.toml`` gives for the
+    task's family), else the one with the most seeds — every other
+    configuration is its own entry, labelled with its hash. A variant record
+    therefore never splits the baseline entry it varies.
     """
-    per_label: dict[tuple[str, str], dict[str, set[str]]] = defaultdict(lambda: defaultdict(set))
+    per_task: dict[tuple[str, str, str], list[str]] = defaultdict(list)
     for (task, entry, tier), recs in groups.items():
         if entry.split(":", 1)[1].startswith("config="):
-            per_label[(tier, recs[0].label)][task].add(entry)
+            per_task[(tier, recs[0].label, task)].append(entry)
+    joined: set[tuple[str, str, str]] = set()
+    for (tier, _label, task), entries in per_task.items():
+        if len(entries) == 1:
+            joined.add((task, entries[0], tier))
+            continue
+        shipped = [k for k in entries if _shipped(groups[(task, k, tier)][0])]
+        if len(shipped) == 1:
+            joined.add((task, shipped[0], tier))
+            continue
+        most = max(len(groups[(task, k, tier)]) for k in entries)
+        top = [k for k in entries if len(groups[(task, k, tier)]) == most]
+        if len(top) == 1:
+            joined.add((task, top[0], tier))
     entry_of, label_of = {}, {}
     for (task, entry, tier), recs in groups.items():
         label = recs[0].label
-        tasks = per_label.get((tier, label))
-        if tasks is not None and entry.split(":", 1)[1].startswith("config="):
-            if max(len(keys) for keys in tasks.values()) == 1:
-                entry_of[(task, entry, tier)] = f"{recs[0].agent}:baseline"
-            else:
-                entry_of[(task, entry, tier)] = entry
-                label = f"{label} [{entry.rsplit('=', 1)[1][:6]}]"
+        if (task, entry, tier) in joined:
+            entry_of[(task, entry, tier)] = f"{recs[0].agent}:baseline"
+        elif entry.split(":", 1)[1].startswith("config="):
+            entry_of[(task, entry, tier)] = entry
+            label = f"{label} [{entry.rsplit('=', 1)[1][:6]}]"
         else:
             entry_of[(task, entry, tier)] = entry
         label_of[(task, entry, tier)] = label
@@ -375,14 +420,21 @@ def build_leaderboard(
             typed.append(Record.from_dict(rec))
         except ValueError as exc:
             excluded.append(f"left out {rec.get('_path') or rec.get('name')}: {exc}")
-    # Records of one id made with different specs (other limits, a shortened episode) are different tasks:
-    # each spec gets its own table, named "<id>@<first 8 hex of its spec hash>".
+    # One spec per task id is the task: the registered one when records of it exist, else the spec most records
+    # were scored on. Records of another spec (a shortened episode, an old spec) get an off-spec table,
+    # "<id>@<first 8 hex of its spec hash>", outside every track, so they never change anyone's coverage.
+    registered = {t.id: t.hash for t in list_tasks()}
+    counts = Counter((r.task_id, r.task_hash) for r in typed)
     hashes_of: dict[str, set[str]] = defaultdict(set)
     for r in typed:
         hashes_of[r.task_id].add(r.task_hash)
+    canonical = {
+        tid: registered[tid] if registered.get(tid) in hs else max(hs, key=lambda h, t=tid: (counts[(t, h)], h))
+        for tid, hs in hashes_of.items()
+    }
 
     def task_key(r: Record) -> str:
-        return r.task_id if len(hashes_of[r.task_id]) == 1 else f"{r.task_id}@{r.task_hash[:8]}"
+        return r.task_id if r.task_hash == canonical[r.task_id] else f"{r.task_id}@{r.task_hash[:8]}"
 
     tiers = sorted({r.tier for r in typed if not r.is_reference}, key=_tier_key)
     if not tiers and typed:
@@ -405,13 +457,15 @@ def build_leaderboard(
         if table is None:
             i = info[task]
             table = TaskTable(task, tier, i["limits"], [], sorted(i["hashes"]), refs[task], tuple(sorted(i["tags"])))
+            table.off_spec = task != i["id"]
             tables[(task, tier)] = table
         key = (task, entry, tier)
         table.rows.append(task_row(task, entry_of[key], tier, recs, refs[task], label_of[key]))
     for table in tables.values():
         assign_ranks(table.rows, lambda r: r.ret.estimate)
-    tracks = sorted({tag for i in info.values() for tag in i["tags"]})
-    if any(not i["tags"] for i in info.values()):
+    on_spec = {k: i for k, i in info.items() if k == i["id"]}
+    tracks = sorted({tag for i in on_spec.values() for tag in i["tags"]})
+    if any(not i["tags"] for i in on_spec.values()):
         tracks.append("untagged")
     sections = []
     for track in tracks:
@@ -419,7 +473,9 @@ def build_leaderboard(
             chosen = [
                 t
                 for (task, t_tier), t in sorted(tables.items())
-                if t_tier == tier and (track in info[task]["tags"] or (track == "untagged" and not info[task]["tags"]))
+                if t_tier == tier
+                and task in on_spec
+                and (track in info[task]["tags"] or (track == "untagged" and not info[task]["tags"]))
             ]
             # A track in a tier with only reference rows ranks nothing: leave it out.
             if not any(r.kind == ENTRY for t in chosen for r in t.rows):
@@ -437,13 +493,16 @@ def non_ok_records(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
         if rec["status"] == "ok":
             continue
         bad = [e for e in rec["episodes"] if e.get("status", "ok") != "ok"]
-        training = rec.get("training")
+        try:
+            tier = Record.from_dict(rec).tier
+        except ValueError:
+            tier = "?"  # left out of the tables; the problem list says why
         out.append(
             {
                 "name": rec["name"],
                 "task": rec["task"]["id"],
                 "agent": rec["policy"].get("agent") or rec["policy"]["name"],
-                "tier": str(training.get("budget_tier") or UNBOUNDED) if training else EVAL_ONLY,
+                "tier": tier,
                 "status": rec["status"],
                 "episodes": f"{len(bad)}/{len(rec['episodes'])}",
                 "message": next((e.get("message") for e in bad if e.get("message")), None) or "",
