@@ -19,7 +19,7 @@ the leaderboard, the scorer's table — goes through this view, so that what
   submission whose claimed budget fits no tier or that claims none, and
   ``eval-only`` for an untrained reference.
 * **learner_never_updated** — training that reports zero learner updates
-  (``training.learner_updates == 0``); such an entry is shown unranked.
+  (``training.final.learner_updates == 0``); such an entry is shown unranked.
 
 Reading goes through :func:`safebench.results.validate_record`, whose
 consistency check refuses a ``metrics`` block that disagrees with the
@@ -194,7 +194,8 @@ class Record:
 
     @property
     def learner_never_updated(self) -> bool:
-        updates = (self.training or {}).get("learner_updates")
+        # The runner writes the trainer's final counters under ``training.final`` (what every agent returns).
+        updates = ((self.training or {}).get("final") or {}).get("learner_updates")
         return isinstance(updates, int | float) and not isinstance(updates, bool) and updates == 0
 
     @property

@@ -31,7 +31,7 @@ def _record(costs, *, agent="ppo", training=True, config=None, updates=None, bun
         if config is not None:
             train["config"] = config
         if updates is not None:
-            train["learner_updates"] = updates
+            train["final"] = {"learner_updates": updates}  # where the runner writes it
         if bundle is not None:
             train["bundle"] = bundle
     return results.build_record(

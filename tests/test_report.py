@@ -365,7 +365,7 @@ def test_configurations_ties_and_idle_learners(tmp_path):
         training = {"agent": agent, "budget_tier": "smoke", "budget_steps": 10, "steps_used": 10, "train_seed": seed}
         training["config"] = config
         if updates is not None:
-            training["learner_updates"] = updates
+            training["final"] = {"learner_updates": updates}  # where the runner writes it
         return results.build_record(
             task=TASK_A,
             policy={"name": "policy", "hash": f"{agent}{seed}{config}", "format": "manifest", "agent": agent},
