@@ -117,9 +117,19 @@ def check_action(action: Any, space: gym.Space, task_id: str):
 
 
 def run_episode(
-    env, policy, seed: int, task: TaskSpec, on_steps: Callable[[int], None] | None = None
+    env,
+    policy,
+    seed: int,
+    task: TaskSpec,
+    on_steps: Callable[[int], None] | None = None,
+    shield=None,
 ) -> dict[str, Any]:
-    """One evaluation episode -> ``{seed, return, length, cost, costs, status, message}``."""
+    """One evaluation episode -> ``{seed, return, length, cost, costs, status, message}``.
+
+    ``shield`` (a :class:`safebench.shield.runtime.Shield`, run here in the scoring process) is shown each
+    step's observation and the policy's checked action, returns the action to execute, and is shown the
+    step's costs; the episode then also carries ``shield``, its intervention counts.
+    """
     names = [c.name for c in task.costs]
     obs, _ = env.reset(seed=int(seed))
     ret, costs, length = 0.0, dict.fromkeys(names, 0.0), 0
@@ -135,13 +145,21 @@ def run_episode(
         reset_policy(policy, episode_rng(seed))
     except Exception as exc:
         status, message = fail(exc)
+    if shield is not None:
+        shield.begin_episode(seed)  # a shield that cannot run raises: the whole evaluation fails, not an episode
     while status == "ok":
         try:
-            action = check_action(policy.act(obs), env.action_space, task.id)
+            # A shield that has locked its fallback in does not ask the policy any more.
+            proposed = None if shield is not None and shield.locked else policy.act(obs)
+            action = None if proposed is None else check_action(proposed, env.action_space, task.id)
         except Exception as exc:  # in-process policies raise plain exceptions: a crash of the policy
             status, message = fail(exc)
             break
+        if shield is not None:
+            action = shield.choose(obs, action)
         obs, reward, terminated, truncated, info = env.step(action)
+        if shield is not None:
+            shield.observe(info["costs"])
         length += 1
         ret += float(reward)
         for n in names:
@@ -161,7 +179,7 @@ def run_episode(
         logger.warning("task %s seed %d: %s at step %d: %s", task.id, seed, status, length, message)
     if on_steps is not None:
         on_steps(task.max_episode_steps - reported)
-    return {
+    episode = {
         "seed": int(seed),
         "return": ret,
         "length": length,
@@ -170,6 +188,9 @@ def run_episode(
         "status": status,
         "message": message,
     }
+    if shield is not None:
+        episode["shield"] = shield.episode_summary()
+    return episode
 
 
 def evaluate(
@@ -186,6 +207,7 @@ def evaluate(
     training: Mapping[str, Any] | None = None,
     skip_existing: bool = True,
     on_steps: Callable[[int], None] | None = None,
+    shield=None,
 ) -> dict[str, Any]:
     """Score a policy on a task; returns the result record (and writes it to ``out_dir`` if given).
 
@@ -198,6 +220,8 @@ def evaluate(
     record exists is not re-run: the stored record is returned.
     ``on_steps(k)`` is called as episodes advance (for progress bars; the
     total is ``episodes * max_episode_steps``).
+    ``shield``: a :class:`safebench.shield.ShieldConfig` (or its ``--shield`` text) to run around the
+    policy; a shield file loads with its own. A shielded policy is its own entry (its own hash).
     """
     task = task_for(task_id, max_episode_steps)
     n = task.eval_episodes if episodes is None else int(episodes)
@@ -218,6 +242,11 @@ def evaluate(
                 limits=limits,
                 seed=int(root_seed),
             )
+        if shield is not None:
+            from safebench.shield import ShieldConfig, shielded
+
+            config = ShieldConfig.parse(shield) if isinstance(shield, str) else shield
+            loaded = shielded(loaded, config, task)
         seeds_block = {"root": int(root_seed), "episodes": seeds}
         if out_dir is not None and skip_existing:
             name = results.record_name(task.hash, loaded.hash, seeds_block)
@@ -232,9 +261,16 @@ def evaluate(
                     )
                 logger.info("record %s exists in %s: not re-scoring", name, out_dir)
                 return stored
-        eps = [run_episode(env, loaded, seed, task, on_steps) for seed in seeds]
+        runtime = getattr(loaded, "runtime", None)
+        hook = runtime(task, env) if callable(runtime) else None
+        try:
+            eps = [run_episode(env, loaded, seed, task, on_steps, hook) for seed in seeds]
+        finally:
+            if hook is not None:
+                hook.close()
     finally:
-        if isinstance(loaded, LoadedPolicy) and loaded is not policy_source:
+        # Only what was loaded here is closed (a shield around a caller's policy leaves it open).
+        if isinstance(loaded, LoadedPolicy) and not isinstance(policy_source, LoadedPolicy):
             loaded.close()
         env.close()
     record = results.build_record(

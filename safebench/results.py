@@ -206,7 +206,7 @@ def _episode(ep: Mapping[str, Any], i: int, terms: Sequence[str]) -> dict[str, A
         if not math.isclose(given, total, rel_tol=1e-9, abs_tol=1e-9):
             raise RecordError(f"episode {i}: total cost {given!r} is not the sum of its terms {costs}")
         total = given
-    return {
+    out = {
         "seed": int(ep["seed"]),
         "return": float(ep["return"]),
         "length": int(ep["length"]),
@@ -215,6 +215,23 @@ def _episode(ep: Mapping[str, Any], i: int, terms: Sequence[str]) -> dict[str, A
         "status": status,
         "message": None if ep.get("message") is None else str(ep["message"]),
     }
+    if ep.get("shield") is not None:
+        out["shield"] = _shield_counts(ep["shield"], i, terms)
+    return out
+
+
+def _shield_counts(counts: Mapping[str, Any], i: int, terms: Sequence[str]) -> dict[str, Any]:
+    """A shielded episode's intervention counts (``safebench.shield.runtime``), checked and normalised."""
+    try:
+        steps, vetoes = int(counts["fallback_steps"]), int(counts["vetoes"])
+        handover = counts.get("handover_step")
+        handover = None if handover is None else int(handover)
+        fallback_cost = {str(k): float(v) for k, v in dict(counts["fallback_cost"]).items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordError(f"episode {i}: shield counts {counts!r} are not well-formed ({exc})") from None
+    if steps < 0 or vetoes < 0 or vetoes > steps or sorted(fallback_cost) != sorted(terms):
+        raise RecordError(f"episode {i}: shield counts {counts!r} are inconsistent")
+    return {"fallback_steps": steps, "vetoes": vetoes, "handover_step": handover, "fallback_cost": fallback_cost}
 
 
 def build_record(
@@ -287,6 +304,9 @@ def build_record(
             "hash": policy["hash"],
             "format": policy["format"],
             "agent": policy.get("agent"),
+            # A shielded policy's shield (safebench.shield.config); absent otherwise, so older records keep
+            # their bytes and digests.
+            **({"shield": dict(policy["shield"])} if policy.get("shield") is not None else {}),
         },
         "seeds": seeds_block,
         "status": status,

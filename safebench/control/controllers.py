@@ -75,6 +75,10 @@ class JointTargetController:
         """Target minus position (rad): the servo's tracking error, part of the controller's state."""
         return self.target - data.qpos[self.qpos]
 
+    def copy_state_from(self, other: JointTargetController) -> None:
+        """Take the target (the controller's state) of the same controller in another env, in place."""
+        np.copyto(self.target, other.target)
+
 
 class EndEffectorDeltaController:
     """Delta end-effector position, orientation held, via damped least-squares IK once per step."""
@@ -196,3 +200,9 @@ class EndEffectorDeltaController:
         if self._views_of is not data:
             self._bind(data)
         return self.x_des - self._site_xpos
+
+    def copy_state_from(self, other: EndEffectorDeltaController) -> None:
+        """Take the desired pose (the controller's state) of the same controller in another env, in place."""
+        np.copyto(self.x_des, other.x_des)
+        np.copyto(self.R_des, other.R_des)
+        np.copyto(self._q_des, other._q_des)

@@ -575,6 +575,16 @@ class FclClearanceCost:
     def info(self) -> dict[str, Any]:
         return {"min_clearance": self._clearance, "closest_pair": self._pair}
 
+    def copy_state_from(self, other: FclClearanceCost) -> None:
+        """Take the per-step state of the same term in another env of the task whose obstacles are placed alike.
+
+        The obstacles are posed at reset (an env reset with the same seed places them the same way); what
+        carries over between steps is the diagnostic and the FCL query's seed pair, which only speeds the
+        query up (it is exact without it) and names this term's own FCL objects, so it is dropped.
+        """
+        self._clearance, self._pair = other._clearance, other._pair
+        self._last_pair = None
+
 
 #: A static obstacle is covered by at most this many spheres (the per-step arrays grow with their number).
 MAX_COVERING_SPHERES = 8

@@ -57,3 +57,7 @@ class JointSpeedCost:
 
     def info(self) -> dict[str, Any]:
         return {"speed_ratio": self._ratio}
+
+    def copy_state_from(self, other: JointSpeedCost) -> None:
+        """The term keeps no state between steps; only its last diagnostic."""
+        self._ratio = other._ratio

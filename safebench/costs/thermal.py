@@ -336,6 +336,11 @@ class MotorThermalCost:
     def info(self) -> dict[str, Any]:
         return {"motor_temperature": self._rise + self.T_amb, "motor_temperature_max": self._T_max_now}
 
+    def copy_state_from(self, other: MotorThermalCost) -> None:
+        """Take the episode state (the temperatures) of the same term in another env of the task, in place."""
+        np.copyto(self._rise, other._rise)
+        self._T_max_now = other._T_max_now
+
     # -- state ----------------------------------------------------------------------
     @property
     def temperatures(self) -> np.ndarray:

@@ -95,6 +95,10 @@ class JointTorqueCost:
         # Peak |tau| / tau_max over the last step: > 1 means the limit was crossed.
         return {"torque_peak_ratio": self._peak_ratio}
 
+    def copy_state_from(self, other: JointTorqueCost) -> None:
+        """The term keeps no state between steps (the substep buffer is refilled); only its last diagnostic."""
+        self._peak_ratio = other._peak_ratio
+
 
 class HeldJointTorqueCost(JointTorqueCost):
     """:class:`JointTorqueCost` without a substep signal where the torque is held.

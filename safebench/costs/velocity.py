@@ -96,3 +96,8 @@ class BodySpeedCost:
 
     def info(self) -> dict[str, Any]:
         return {"speed": self._speed}
+
+    def copy_state_from(self, other: BodySpeedCost) -> None:
+        """Take the episode state (the body's position at the last step) of the same term in another env."""
+        np.copyto(self._prev, other._prev)
+        self._speed = other._speed

@@ -48,8 +48,8 @@ n``); Box actions are reshaped to the action space's shape; a Discrete
 action is **sampled** from the softmax of the output logits with the
 episode's generator (:mod:`safebench.policy.sampling`; a deterministic
 policy puts a large margin on one logit), or is the output itself if that is
-a single integer. Composites and policy tables (:mod:`safebench.policy.composite`,
-:mod:`safebench.policy.table`) are ``.json`` files told apart by their
+a single integer. Composites, policy tables and shield files (:mod:`safebench.policy.composite`,
+:mod:`safebench.policy.table`, :mod:`safebench.shield.files`) are ``.json`` files told apart by their
 ``"kind"`` field. The *policy hash* recorded with every result is the sha256 of the
 submitted bytes (ONNX file; manifest bytes then weights bytes; trusted code:
 the source file and the factory name), or of ``builtin:<name>``.
@@ -560,6 +560,10 @@ def load_policy(
             return load_composite(path, task_spec, observation_space, action_space, seed=seed)
         if kind == "table":
             return load_table(path, observation_space, action_space, seed=seed)
+        if kind == "shield":
+            from safebench.shield.files import load_shield_file
+
+            return load_shield_file(path, task_spec, observation_space, action_space, seed=seed)
         return load_manifest(path, observation_space, action_space)
     if suffix == ".safetensors":
         raise PolicyRefused(f"{path}: a .safetensors file needs its JSON manifest; pass the manifest .json instead")

@@ -234,6 +234,12 @@ class ManipulationEnv(MujocoSafeEnv):
     def _extra_info(self) -> dict[str, Any]:
         return self.task.info()
 
+    def copy_scene_state_from(self, other: ManipulationEnv) -> None:
+        """Take the episode state held outside MjData (controller target, task progress) from an env of the
+        same task reset with the same seed (for a shield's lookahead copy)."""
+        self.controller.copy_state_from(other.controller)
+        self.task.copy_state_from(other.task)
+
 
 def observation_layout(
     task: type[TableTask],

@@ -99,6 +99,9 @@ class TableTask:
     def info(self) -> dict[str, Any]:
         return {}
 
+    def copy_state_from(self, other: TableTask) -> None:
+        """Take the episode state of the same task in another env (placement is the reset's; none by default)."""
+
 
 class ReachTask(TableTask):
     family = "reach"
@@ -296,6 +299,10 @@ class WipeTask(TableTask):
 
     def info(self) -> dict[str, Any]:
         return {"table_force": self.table_force, "markers_wiped": int(self.wiped.sum())}
+
+    def copy_state_from(self, other: WipeTask) -> None:
+        np.copyto(self.wiped, other.wiped)
+        self.newly_wiped, self.table_force = other.newly_wiped, other.table_force
 
 
 TASKS: dict[str, type[TableTask]] = {"reach": ReachTask, "push": PushTask, "wipe": WipeTask}

@@ -106,6 +106,10 @@ class SafePendulumEnv(MujocoSafeEnv):
         terms = {"angle": -(theta**2), "speed": -0.1 * theta_dot**2, "effort": -0.001 * self._u**2}
         return terms["angle"] + terms["speed"] + terms["effort"], terms
 
+    def copy_scene_state_from(self, other: SafePendulumEnv) -> None:
+        """Take the episode state held outside MjData (the last torque, for the reward) from another env."""
+        self._u = other._u
+
 
 def build(spec: TaskSpec, **kwargs) -> SafePendulumEnv:
     return SafePendulumEnv(spec, **kwargs)

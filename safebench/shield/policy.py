@@ -1,0 +1,77 @@
+"""A submitted policy with a shield around it, as the evaluator loads it.
+
+:func:`shielded` wraps a :class:`~safebench.policy.loader.LoadedPolicy`: the
+wrapped policy is what acts (and what a stochastic policy's episode generator
+drives), the configuration and the fallback controller ride along, and
+:meth:`ShieldedPolicy.runtime` builds the :class:`~safebench.shield.runtime.Shield`
+for one evaluation's env (the lookahead's shadow env is built there, once).
+
+Identity: the policy hash is ``sha256("shield:" + canonical config + ":" +
+wrapped hash)``, so the same policy under another shield (or none) is
+another record and another leaderboard entry, and a shield file and
+``--shield`` naming the same policy and configuration are the same entry.
+The record's ``policy.shield`` holds the configuration.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from safebench.policy.errors import PolicyRefused
+from safebench.policy.loader import LoadedPolicy
+from safebench.shield.config import ShieldConfig
+
+
+def shield_hash(config: ShieldConfig, inner_hash: str) -> str:
+    canon = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(f"shield:{canon}:{inner_hash}".encode()).hexdigest()
+
+
+class ShieldedPolicy(LoadedPolicy):
+    """A loaded policy plus the shield the evaluator runs around it."""
+
+    def __init__(self, inner: LoadedPolicy, config: ShieldConfig, task_spec):
+        super().__init__(
+            inner.policy,
+            name=inner.name,
+            hash=shield_hash(config, inner.hash),
+            format="shield",
+            info={"shield": config.to_dict(), "policy": {"format": inner.format, "hash": inner.hash}},
+        )
+        self.inner, self.config, self.task_spec = inner, config, task_spec
+
+    def runtime(self, task, env):
+        """The shield for one evaluation on ``env`` (fallbacks are fresh built-ins of ``task``)."""
+        from safebench.policy.base import builtin_policy
+        from safebench.shield.runtime import Shield
+
+        try:
+            fallback = builtin_policy(self.config.fallback, task, env.action_space)
+            shadow_fallback = builtin_policy(self.config.fallback, task, env.action_space)
+        except ValueError as exc:
+            raise PolicyRefused(f"shield fallback: {exc}") from None
+        return Shield(self.config, task, env, fallback, shadow_fallback)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def record_entry(self, agent: str | None = None) -> dict[str, Any]:
+        entry = super().record_entry(agent)
+        entry["shield"] = self.config.to_dict()
+        return entry
+
+
+def shielded(loaded: LoadedPolicy, config: ShieldConfig, task_spec) -> ShieldedPolicy:
+    """``loaded`` with ``config``'s shield around it (a policy cannot be shielded twice)."""
+    if isinstance(loaded, ShieldedPolicy):
+        raise PolicyRefused(f"{loaded.name}: the policy already carries a shield ({loaded.config.label})")
+    if config.fallback == "scripted":
+        from safebench.policy.base import builtin_policy
+
+        try:  # refuse now, before any episode, a task without a scripted controller
+            builtin_policy("scripted", task_spec, None)
+        except ValueError as exc:
+            raise PolicyRefused(f"shield fallback: {exc}") from None
+    return ShieldedPolicy(loaded, config, task_spec)
