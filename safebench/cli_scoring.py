@@ -15,6 +15,12 @@ bundle's metadata and the tier of its claimed budget. Tasks of the track the
 bundle has no file for are listed (the entry is then shown unranked, with its
 coverage).
 
+``--shield budget|lookahead[:k]`` (with ``--fallback scripted|zero``,
+``--shield-margin m``) scores the policy with a runtime shield around it
+(:mod:`safebench.shield`): another entry, listed on its own track; the
+summary adds the interventions per episode (steps under the fallback,
+vetoes).
+
 ``safebench convert sb3 MODEL.zip --task ID --out DIR`` turns a
 Stable-Baselines3 model into a manifest + safetensors submission, on the
 submitter's machine (:mod:`safebench.convert`).
@@ -84,6 +90,23 @@ def _summary_table(records: list[dict]) -> Table:
     return table
 
 
+def _shield_line(record: dict) -> str | None:
+    """Interventions per episode of a shielded record, or None."""
+    shield = record["policy"].get("shield")
+    if not shield:
+        return None
+    counts = [ep["shield"] for ep in record["episodes"] if ep.get("shield")]
+    n = max(len(counts), 1)
+    steps = sum(c["fallback_steps"] for c in counts) / n
+    vetoes = sum(c["vetoes"] for c in counts) / n
+    handed = sum(c["handover_step"] is not None for c in counts)
+    monitor = f"lookahead:{shield['k']}" if shield["monitor"] == "lookahead" else "budget"
+    return (
+        f"{record['task']['id']}: shield {monitor} (fallback {shield['fallback']}): per episode "
+        f"{steps:.1f} steps under the fallback, {vetoes:.1f} vetoes; handed over in {handed}/{len(counts)} episodes"
+    )
+
+
 def score_cmd(
     path: str = typer.Argument(
         ...,
@@ -99,14 +122,33 @@ def score_cmd(
     max_steps: int = typer.Option(
         None, "--max-steps", min=1, help="Override the episode length (changes the spec hash)."
     ),
+    shield: str = typer.Option(
+        None, "--shield", help="Run the policy under a runtime shield: budget or lookahead[:k] (default k 5)."
+    ),
+    fallback: str = typer.Option(
+        "scripted", "--fallback", help="The shield's fallback controller: scripted (the task's) or zero."
+    ),
+    shield_margin: float = typer.Option(
+        None, "--shield-margin", help="Budget shield: hand over when d - C_t <= this (default 1)."
+    ),
 ) -> None:
     """Score a policy on a task's evaluation seeds and write a result record."""
     from safebench.evaluate import evaluate, task_for
     from safebench.policy.errors import PolicyRefused
     from safebench.registry import RegistryError, list_tasks, spec
 
+    from safebench.shield import ShieldConfig, ShieldError
+
     if (task is None) == (tag is None):
         _fail("give exactly one of --task ID or --tag T")
+    shield_config = None
+    if shield is not None:
+        try:
+            shield_config = ShieldConfig.parse(shield, fallback, shield_margin)
+        except ShieldError as exc:
+            _fail(str(exc))
+    elif shield_margin is not None or fallback != "scripted":
+        _fail("--fallback and --shield-margin need --shield")
     try:
         tasks = [spec(task)] if task is not None else list_tasks(tag)
     except RegistryError as exc:
@@ -146,8 +188,9 @@ def score_cmd(
                     on_steps=lambda k, bar=bar: progress.advance(bar, k),
                     agent=None if bundle is None else bundle.name,
                     training=None if bundle is None else submission.training_block(bundle, scored),
+                    shield=shield_config,
                 )
-            except PolicyRefused as exc:
+            except (PolicyRefused, ShieldError) as exc:
                 refused.append(f"{t.id}: {exc}")  # the refusal names the file; the task is said here
                 progress.remove_task(bar)
                 continue
@@ -155,6 +198,10 @@ def score_cmd(
             progress.update(bar, completed=n * scored.max_episode_steps)
     if records:
         console.print(_summary_table(records))
+        for rec in records:
+            line = _shield_line(rec)
+            if line:
+                console.print(escape(line), highlight=False, soft_wrap=True)
         for rec in records:
             console.print(escape(f"record {out / (rec['name'] + '.json')}"), highlight=False, soft_wrap=True)
     if bundle is not None:

@@ -13,6 +13,8 @@ the leaderboard, the scorer's table — goes through this view, so that what
   the agent or submission name is only the label.
 * **is_reference** — the untrained reference policies (random, zero action,
   scripted controllers) and the LP oracle: shown as reference rows, never ranked.
+  A shielded record (``policy.shield``) is never a reference, and its shield is
+  part of its entry and its label.
 * **tier** — the budget tier of the training run, ``unbounded`` for a
   submission whose claimed budget fits no tier or that claims none, and
   ``eval-only`` for an untrained reference.
@@ -139,8 +141,14 @@ class Record:
         return bundle if isinstance(bundle, Mapping) else None
 
     @property
+    def shield(self) -> Mapping[str, Any] | None:
+        """The shield the policy ran under (``policy.shield``: monitor, k, fallback, margin), or None."""
+        shield = self.raw["policy"].get("shield")
+        return shield if isinstance(shield, Mapping) else None
+
+    @property
     def is_reference(self) -> bool:
-        return self.bundle is None and self.agent in REFERENCE_AGENTS
+        return self.bundle is None and self.shield is None and self.agent in REFERENCE_AGENTS
 
     @property
     def config_hash(self) -> str | None:
@@ -149,7 +157,15 @@ class Record:
 
     @property
     def entry_key(self) -> str:
-        """What records are grouped by: submission id, else agent + configuration hash, else agent + policy."""
+        """What records are grouped by: submission id, else agent + configuration hash, else agent + policy.
+
+        A shielded record's key ends in its shield: the same policy under another shield is another entry.
+        """
+        key = self._unshielded_entry_key
+        return key if self.shield is None else f"{key}|shield={_canonical_hash(_thaw(self.shield))}"
+
+    @property
+    def _unshielded_entry_key(self) -> str:
         if self.bundle is not None:
             return f"submission:{self.bundle.get('id')}"
         if self.is_reference:
@@ -162,6 +178,15 @@ class Record:
 
     @property
     def label(self) -> str:
+        label = self._unshielded_label
+        if self.shield is None:
+            return label
+        s = self.shield
+        monitor = f"lookahead:{s.get('k')}" if s.get("monitor") == "lookahead" else str(s.get("monitor"))
+        return f"{label} [shield {monitor}, fallback {s.get('fallback')}]"
+
+    @property
+    def _unshielded_label(self) -> str:
         if self.bundle is not None:
             return str(self.bundle.get("name") or self.agent)
         return self.agent if self.training is not None or self.is_reference else f"{self.policy_name} (submitted)"

@@ -11,6 +11,10 @@ How records become rows (the page and the README copy this):
   controllers and the LP oracle are shown in every tier, marked
   ``reference``, and never ranked. An entry whose training reports zero
   learner updates is shown unranked.
+* **Shielded entries apart.** A record of a policy run under a runtime
+  shield (``policy.shield``) goes to a table ``shielded/<task>`` and to the
+  tracks ``shielded`` and ``shielded/<tag>``: a shield is scored as its own
+  track, never ranked together with policies running alone.
 * **Tiers.** A baseline's training budget tier; a submission's tier is the
   smallest budget tier of the task whose steps its claimed budget fits,
   else ``unbounded`` (also when it claims none). Tiers are never mixed.
@@ -70,6 +74,9 @@ from safebench.report.cards import ReferencePoints, load_card, reference_points
 ALPHA = 0.9
 CONFIDENCE = 0.95
 TIER_ORDER = ("smoke", "small", "standard", "full")
+#: Track of every shielded record; a shielded record's task table is ``shielded/<task>`` and its tags too.
+SHIELDED_TRACK = "shielded"
+SHIELDED_PREFIX = SHIELDED_TRACK + "/"
 ENTRY, REFERENCE = "entry", "reference"
 
 
@@ -382,7 +389,9 @@ def build_leaderboard(
         hashes_of[r.task_id].add(r.task_hash)
 
     def task_key(r: Record) -> str:
-        return r.task_id if len(hashes_of[r.task_id]) == 1 else f"{r.task_id}@{r.task_hash[:8]}"
+        key = r.task_id if len(hashes_of[r.task_id]) == 1 else f"{r.task_id}@{r.task_hash[:8]}"
+        # Shielded records get tables (and tracks) of their own: never ranked against the policies alone.
+        return key if r.shield is None else f"{SHIELDED_PREFIX}{key}"
 
     tiers = sorted({r.tier for r in typed if not r.is_reference}, key=_tier_key)
     if not tiers and typed:
@@ -395,7 +404,7 @@ def build_leaderboard(
     info: dict[str, dict[str, Any]] = {}
     for r in typed:
         i = info.setdefault(task_key(r), {"limits": dict(r.limits), "tags": set(), "hashes": set(), "id": r.task_id})
-        i["tags"].update(r.tags)
+        i["tags"].update(r.tags if r.shield is None else [SHIELDED_TRACK] + [SHIELDED_PREFIX + t for t in r.tags])
         i["hashes"].add(r.task_hash)
     refs = {k: reference_points(load_card(i["id"], cards_dir), sorted(i["hashes"])) for k, i in info.items()}
     tables: dict[tuple[str, str], TaskTable] = {}
