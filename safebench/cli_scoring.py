@@ -136,7 +136,6 @@ def score_cmd(
     from safebench.evaluate import evaluate, task_for
     from safebench.policy.errors import PolicyRefused
     from safebench.registry import RegistryError, list_tasks, spec
-
     from safebench.shield import ShieldConfig, ShieldError
 
     if (task is None) == (tag is None):

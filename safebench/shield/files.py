@@ -53,7 +53,11 @@ def load_shield_file(path: str | os.PathLike, task_spec, observation_space, acti
     inner_path = path.parent / name
     if inner_path.resolve() == path.resolve():
         raise PolicyRefused(f"{path}: a shield file cannot name itself as its policy")
-    if inner_path.suffix.lower() == ".json" and os.path.lexists(inner_path) and submission_kind(inner_path) == "composite":
+    if (
+        inner_path.suffix.lower() == ".json"
+        and os.path.lexists(inner_path)
+        and submission_kind(inner_path) == "composite"
+    ):
         inner = load_composite(inner_path, task_spec, observation_space, action_space, seed=seed)
     else:
         if inner_path.suffix.lower() == ".json" and os.path.lexists(inner_path) and submission_kind(inner_path) == KIND:
