@@ -208,3 +208,27 @@ def test_lookahead_refuses_a_task_it_cannot_copy():
     tabular = next(t for t in safebench.list_tasks() if t.entry_point.startswith("safebench.scenes.tabular"))
     with pytest.raises(ShieldError, match="MuJoCo"):
         evaluate("zero", tabular.id, episodes=1, shield=ShieldConfig("lookahead", fallback="zero"))
+
+
+def test_the_copy_allocates_nothing_per_step():
+    """500 syncs of the Panda scene's shadow: no array is allocated (one state copy alone is ~2 kB)."""
+    import tracemalloc
+
+    task = task_for("PandaReach-Level1-v1")
+    env = safebench.make(task.id)
+    shadow = ShadowSim(task, env)
+    env.reset(seed=1)
+    shadow.begin_episode(1)
+    env.step(np.zeros(env.action_space.shape))
+    shadow.sync()
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        for _ in range(500):
+            shadow.sync()
+        current, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert current - base < 256 and peak - base < min(shadow._state.nbytes, 1024)
+    shadow.close()
