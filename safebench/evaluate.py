@@ -149,9 +149,9 @@ def run_episode(
         shield.begin_episode(seed)  # a shield that cannot run raises: the whole evaluation fails, not an episode
     while status == "ok":
         try:
-            # A shield that has locked its fallback in does not ask the policy any more.
-            proposed = None if shield is not None and shield.locked else policy.act(obs)
-            action = None if proposed is None else check_action(proposed, env.action_space, task.id)
+            # A shield that has locked its fallback in does not ask the policy any more (action None).
+            asked = shield is None or not shield.locked
+            action = check_action(policy.act(obs), env.action_space, task.id) if asked else None
         except Exception as exc:  # in-process policies raise plain exceptions: a crash of the policy
             status, message = fail(exc)
             break
