@@ -224,14 +224,26 @@ def _shield_counts(counts: Mapping[str, Any], i: int, terms: Sequence[str]) -> d
     """A shielded episode's intervention counts (``safebench.shield.runtime``), checked and normalised."""
     try:
         steps, vetoes = int(counts["fallback_steps"]), int(counts["vetoes"])
+        unavoidable, shadow_steps = int(counts["unavoidable"]), int(counts["shadow_steps"])
         handover = counts.get("handover_step")
         handover = None if handover is None else int(handover)
         fallback_cost = {str(k): float(v) for k, v in dict(counts["fallback_cost"]).items()}
     except (KeyError, TypeError, ValueError) as exc:
         raise RecordError(f"episode {i}: shield counts {counts!r} are not well-formed ({exc})") from None
-    if steps < 0 or vetoes < 0 or vetoes > steps or sorted(fallback_cost) != sorted(terms):
+    if (
+        min(steps, vetoes, unavoidable, shadow_steps) < 0
+        or vetoes > steps
+        or sorted(fallback_cost) != sorted(terms)
+    ):
         raise RecordError(f"episode {i}: shield counts {counts!r} are inconsistent")
-    return {"fallback_steps": steps, "vetoes": vetoes, "handover_step": handover, "fallback_cost": fallback_cost}
+    return {
+        "fallback_steps": steps,
+        "vetoes": vetoes,
+        "unavoidable": unavoidable,
+        "shadow_steps": shadow_steps,
+        "handover_step": handover,
+        "fallback_cost": fallback_cost,
+    }
 
 
 def build_record(

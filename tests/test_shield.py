@@ -232,3 +232,32 @@ def test_the_copy_allocates_nothing_per_step():
         tracemalloc.stop()
     assert current - base < 256 and peak - base < min(shadow._state.nbytes, 1024)
     shadow.close()
+
+
+class DampingPolicy:
+    """``clip(-2 * theta_dot, +-0.74)``: strong damping under the torque limit, safe on its own."""
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs):
+        return np.array([min(max(-2.0 * float(obs[2]), -0.74), 0.74)], dtype=np.float32)
+
+
+def test_lookahead_does_not_veto_a_policy_safer_than_the_fallback():
+    """A proposal is vetoed only if its rollout is worse than the fallback's own: a safe policy stays cost 0."""
+    policy = LoadedPolicy(DampingPolicy(), name="damping", hash="damping", format="test")
+    alone = evaluate(policy, PENDULUM, episodes=10, root_seed=0)
+    assert all(sum(ep["costs"].values()) == 0.0 for ep in alone["episodes"])
+    guarded = evaluate(policy, PENDULUM, episodes=10, root_seed=0, shield="lookahead:5")
+    for a, g in zip(alone["episodes"], guarded["episodes"], strict=True):
+        assert sum(g["costs"].values()) == 0.0
+        if g["shield"]["vetoes"] == 0:  # nothing changed hands: the same episode
+            assert (g["return"], g["costs"]) == (a["return"], a["costs"])
+        assert g["shield"]["shadow_steps"] >= g["length"]  # one rollout of >= 1 step per step
+
+
+def test_lookahead_refuses_a_scene_that_draws_mid_episode():
+    """Locomotion draws each next goal from the env's generator, which the copy does not carry: refused."""
+    with pytest.raises(ShieldError, match="copy_scene_state_from"):
+        evaluate("zero", "AntNav-v1", episodes=1, max_episode_steps=5, shield=ShieldConfig("lookahead", fallback="zero"))

@@ -5,7 +5,10 @@ every step it is shown the observation and the submitted policy's checked
 action (none once the monitor has locked the fallback in, so the policy is
 not asked), returns the action to execute, and after the step is shown its
 costs. Per episode it counts ``fallback_steps`` (steps the fallback acted),
-``vetoes`` (lookahead proposals refused), ``handover_step`` (budget: the
+``vetoes`` (lookahead proposals refused), ``unavoidable`` (lookahead
+proposals whose rollout fired but ran, the fallback's rollout being no
+better), ``shadow_steps`` (env steps the lookahead ran in its copy: the
+copy's cost, deterministic), ``handover_step`` (budget: the
 step index from which the fallback acted, else None) and ``fallback_cost``
 (each term's cost over the fallback's steps: the budget's transition
 allowance, see :mod:`safebench.shield.monitors`).
@@ -78,6 +81,8 @@ class Shield:
         return {
             "fallback_steps": int(self.fallback_steps),
             "vetoes": int(self.vetoes),
+            "unavoidable": int(self.monitor.unavoidable),
+            "shadow_steps": int(self.monitor.shadow_steps),
             "handover_step": self.handover_step,
             "fallback_cost": dict(self.fallback_cost),
         }
