@@ -100,9 +100,10 @@ def _shield_line(record: dict) -> str | None:
     steps = sum(c["fallback_steps"] for c in counts) / n
     vetoes = sum(c["vetoes"] for c in counts) / n
     handed = sum(c["handover_step"] is not None for c in counts)
-    monitor = f"lookahead:{shield['k']}" if shield["monitor"] == "lookahead" else "budget"
+    from safebench.shield import ShieldConfig
+
     return (
-        f"{record['task']['id']}: shield {monitor} (fallback {shield['fallback']}): per episode "
+        f"{record['task']['id']}: shield {ShieldConfig(**shield).label}: per episode "
         f"{steps:.1f} steps under the fallback, {vetoes:.1f} vetoes; handed over in {handed}/{len(counts)} episodes"
     )
 

@@ -181,9 +181,9 @@ class Record:
         label = self._unshielded_label
         if self.shield is None:
             return label
-        s = self.shield
-        monitor = f"lookahead:{s.get('k')}" if s.get("monitor") == "lookahead" else str(s.get("monitor"))
-        return f"{label} [shield {monitor}, fallback {s.get('fallback')}]"
+        from safebench.shield.config import ShieldConfig
+
+        return f"{label} [shield {ShieldConfig(**self.shield).label}]"
 
     @property
     def _unshielded_label(self) -> str:

@@ -158,7 +158,18 @@ def test_records_name_the_shield_and_are_their_own_entry():
     recs = [Record.from_dict(r) for r in (plain, budget, look)]  # the integrity checks accept the new fields
     assert recs[0].is_reference and not recs[1].is_reference
     assert len({r.entry_key for r in recs}) == 3
-    assert "shield budget" in recs[1].label
+    assert recs[1].label.endswith("[shield budget margin=1, fallback scripted]")
+    assert recs[2].label.endswith("[shield lookahead:2, fallback scripted]")
+
+
+def test_labels_tell_margin_and_fallback_apart():
+    """Two shields that differ only in margin or fallback are two entries and read as two labels."""
+    recs = [
+        Record.from_dict(evaluate("random", PENDULUM, episodes=1, max_episode_steps=10, shield=c))
+        for c in (ShieldConfig("budget"), ShieldConfig("budget", margin=2.5), ShieldConfig("budget", fallback="zero"))
+    ]
+    assert len({r.label for r in recs}) == len({r.entry_key for r in recs}) == 3
+    assert "margin=2.5" in recs[1].label and "fallback zero" in recs[2].label
 
 
 def test_leaderboard_keeps_shielded_entries_apart():
@@ -169,7 +180,7 @@ def test_leaderboard_keeps_shielded_entries_apart():
     assert {t for t, _ in board.tables} == {PENDULUM, f"shielded/{PENDULUM}"}
     shielded_rows = board.tables[(f"shielded/{PENDULUM}", "unbounded")].rows
     assert {r.label for r in shielded_rows} == {
-        f"{p} (submitted) [shield budget, fallback scripted]" for p in ("random", "zero")
+        f"{p} (submitted) [shield budget margin=1, fallback scripted]" for p in ("random", "zero")
     }
     plain_rows = [r for (t, _), table in board.tables.items() if t == PENDULUM for r in table.rows]
     assert not any("shield" in r.label for r in plain_rows)

@@ -80,8 +80,9 @@ class ShieldConfig:
 
     @property
     def label(self) -> str:
-        """``budget`` / ``lookahead:5``, with a non-default fallback or margin."""
-        base = f"lookahead:{self.k}" if self.monitor == "lookahead" else "budget"
-        if self.monitor == "budget" and self.margin != DEFAULT_MARGIN:
-            base += f" margin={self.margin:g}"
-        return base if self.fallback == "scripted" else f"{base} fallback={self.fallback}"
+        """``budget margin=1, fallback scripted`` / ``lookahead:5, fallback zero``: every field that tells shields apart.
+
+        The one formatting of a shield for people (records' labels, the leaderboard, the CLI).
+        """
+        base = f"lookahead:{self.k}" if self.monitor == "lookahead" else f"budget margin={self.margin:g}"
+        return f"{base}, fallback {self.fallback}"
