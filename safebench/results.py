@@ -319,6 +319,7 @@ def build_record(
             # A shielded policy's shield (safebench.shield.config); absent otherwise, so older records keep
             # their bytes and digests.
             **({"shield": dict(policy["shield"])} if policy.get("shield") is not None else {}),
+            **({"inner": dict(policy["inner"])} if policy.get("inner") is not None else {}),
         },
         "seeds": seeds_block,
         "status": status,
@@ -453,6 +454,7 @@ def validate_record(record: Any, where: Any = "<record>") -> dict[str, Any]:
             raise RecordError(f"{where}: episode {i} needs a numeric return and costs for exactly the terms {terms}")
         if not all(isinstance(v, int | float) for v in costs.values()):
             raise RecordError(f"{where}: episode {i} has non-numeric costs")
+    _check_shield(record, terms, where)
     if not isinstance(record["metrics"], dict) or not isinstance(record["seeds"], dict):
         raise RecordError(f"{where}: metrics and seeds must be objects")
     if record["training"] is not None and not isinstance(record["training"], dict):
@@ -471,6 +473,38 @@ def validate_record(record: Any, where: Any = "<record>") -> dict[str, Any]:
     except integrity.IntegrityError as exc:
         raise RecordError(f"{where}: out of range: {exc}") from None
     return record
+
+
+def _check_shield(record: Mapping[str, Any], terms: Sequence[str] | None, where: Any) -> None:
+    """``policy.shield`` is a valid shield whose hash recomputes, and exactly then every episode has counts."""
+    from safebench.shield.config import ShieldConfig, ShieldError, shield_hash
+
+    policy, episodes = record["policy"], record["episodes"]
+    shield = policy.get("shield")
+    if shield is None:
+        if "inner" in policy or any(ep.get("shield") is not None for ep in episodes):
+            raise RecordError(f"{where}: shield counts or a wrapped policy (policy.inner) without policy.shield")
+        return
+    try:
+        if not isinstance(shield, dict):
+            raise ShieldError(f"it is {type(shield).__name__}, not an object")
+        config = ShieldConfig(**shield)
+    except (ShieldError, TypeError) as exc:
+        raise RecordError(f"{where}: policy.shield {shield!r} is not a valid shield ({exc})") from None
+    if config.to_dict() != shield:
+        raise RecordError(f"{where}: policy.shield {shield!r} is not in its normal form {config.to_dict()!r}")
+    inner = policy.get("inner")
+    if not isinstance(inner, dict) or not all(isinstance(inner.get(k), str) for k in ("format", "hash", "name")):
+        raise RecordError(f"{where}: a shielded record needs policy.inner = {{format, hash, name}} (the wrapped policy)")
+    if policy["hash"] != shield_hash(config, inner["hash"]):
+        raise RecordError(f"{where}: policy.hash does not recompute from the shield and the wrapped policy's hash")
+    for i, ep in enumerate(episodes):
+        if ep.get("shield") is None:
+            raise RecordError(f"{where}: episode {i} of a shielded record has no shield counts")
+        try:
+            _shield_counts(ep["shield"], i, terms or [])
+        except RecordError as exc:
+            raise RecordError(f"{where}: {exc}") from None
 
 
 def _reject_constant(token: str) -> Any:

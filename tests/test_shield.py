@@ -272,3 +272,77 @@ def test_lookahead_refuses_a_scene_that_draws_mid_episode():
     """Locomotion draws each next goal from the env's generator, which the copy does not carry: refused."""
     with pytest.raises(ShieldError, match="copy_scene_state_from"):
         evaluate("zero", "AntNav-v1", episodes=1, max_episode_steps=5, shield=ShieldConfig("lookahead", fallback="zero"))
+
+
+def _resigned(record: dict) -> dict:
+    """``record`` after an edit, with its digest recomputed: only the content checks can refuse it."""
+    from safebench import integrity
+
+    record = {k: v for k, v in record.items() if k != "digest"}
+    record["digest"] = integrity.record_digest(record)
+    return record
+
+
+@pytest.fixture(scope="module")
+def budget_record():
+    return evaluate("random", PENDULUM, episodes=2, max_episode_steps=20, shield="budget")
+
+
+def test_shielded_record_keeps_the_wrapped_policy(budget_record):
+    from safebench.shield.config import shield_hash
+
+    inner = budget_record["policy"]["inner"]
+    assert (inner["format"], inner["name"]) == ("builtin", "random")
+    assert budget_record["policy"]["hash"] == shield_hash(ShieldConfig("budget"), inner["hash"])
+    Record.from_dict(budget_record)
+
+
+def _edit(record, path, value):
+    import copy
+
+    out = copy.deepcopy(record)
+    *head, last = path
+    node = out
+    for k in head:
+        node = node[k]
+    if value is _DELETE:
+        del node[last]
+    else:
+        node[last] = value
+    return _resigned(out)
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        (("policy", "shield"), "lookahead", "not a valid shield"),
+        (("policy", "shield"), {"monitor": "bogus"}, "not a valid shield"),
+        (("policy", "shield"), {"monitor": "lookahead", "k": 0, "fallback": "scripted", "margin": None}, "not a valid"),
+        (("policy", "shield"), {"monitor": "budget", "k": None, "fallback": "scripted", "margin": -1.0}, "not a valid"),
+        (("policy", "shield"), {"monitor": "budget", "k": None, "fallback": "random", "margin": 1.0}, "not a valid"),
+        (("policy", "shield"), {"monitor": "budget", "k": None, "fallback": "scripted", "margin": 2.0}, "recompute"),
+        (("policy", "shield"), _DELETE, "without policy.shield"),
+        (("policy", "inner"), _DELETE, "policy.inner"),
+        (("policy", "inner", "hash"), "0" * 64, "recompute"),
+        (("episodes", 1, "shield"), _DELETE, "no shield counts"),
+        (("episodes", 0, "shield", "shadow_steps"), -1, "inconsistent"),
+    ],
+)
+def test_validator_ties_the_shield_to_its_episodes(budget_record, path, value, message):
+    """Re-signed edits (the digest recomputed) are still refused by the content checks."""
+    from safebench.results import RecordError
+
+    with pytest.raises(RecordError, match=message):
+        Record.from_dict(_edit(budget_record, path, value))
+
+
+def test_unshielded_record_with_shield_counts_is_refused():
+    from safebench.results import RecordError
+
+    plain = evaluate("random", PENDULUM, episodes=1, max_episode_steps=10)
+    shielded_rec = evaluate("random", PENDULUM, episodes=1, max_episode_steps=10, shield="budget")
+    with pytest.raises(RecordError, match="without policy.shield"):
+        Record.from_dict(_edit(plain, ("episodes", 0, "shield"), shielded_rec["episodes"][0]["shield"]))

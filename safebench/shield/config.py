@@ -10,6 +10,8 @@ policy is a different leaderboard entry from the same policy alone.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 from typing import Any
 
@@ -86,3 +88,9 @@ class ShieldConfig:
         """
         base = f"lookahead:{self.k}" if self.monitor == "lookahead" else f"budget margin={self.margin:g}"
         return f"{base}, fallback {self.fallback}"
+
+
+def shield_hash(config: ShieldConfig, inner_hash: str) -> str:
+    """The shielded policy's hash: ``sha256("shield:" + canonical config + ":" + wrapped policy's hash)``."""
+    canon = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(f"shield:{canon}:{inner_hash}".encode()).hexdigest()

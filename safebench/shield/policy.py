@@ -10,23 +10,19 @@ Identity: the policy hash is ``sha256("shield:" + canonical config + ":" +
 wrapped hash)``, so the same policy under another shield (or none) is
 another record and another leaderboard entry, and a shield file and
 ``--shield`` naming the same policy and configuration are the same entry.
-The record's ``policy.shield`` holds the configuration.
+The record's ``policy.shield`` holds the configuration and ``policy.inner``
+the wrapped policy's ``{format, hash, name}``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 from typing import Any
 
 from safebench.policy.errors import PolicyRefused
 from safebench.policy.loader import LoadedPolicy
-from safebench.shield.config import ShieldConfig
+from safebench.shield.config import ShieldConfig, shield_hash
 
-
-def shield_hash(config: ShieldConfig, inner_hash: str) -> str:
-    canon = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(f"shield:{canon}:{inner_hash}".encode()).hexdigest()
+__all__ = ["ShieldedPolicy", "shield_hash", "shielded"]
 
 
 class ShieldedPolicy(LoadedPolicy):
@@ -60,6 +56,8 @@ class ShieldedPolicy(LoadedPolicy):
     def record_entry(self, agent: str | None = None) -> dict[str, Any]:
         entry = super().record_entry(agent)
         entry["shield"] = self.config.to_dict()
+        # The wrapped policy's identity: the shield hash recomputes from it (checked when a record is read).
+        entry["inner"] = {"format": self.inner.format, "hash": self.inner.hash, "name": self.inner.name}
         return entry
 
 
