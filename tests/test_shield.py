@@ -346,3 +346,14 @@ def test_unshielded_record_with_shield_counts_is_refused():
     shielded_rec = evaluate("random", PENDULUM, episodes=1, max_episode_steps=10, shield="budget")
     with pytest.raises(RecordError, match="without policy.shield"):
         Record.from_dict(_edit(plain, ("episodes", 0, "shield"), shielded_rec["episodes"][0]["shield"]))
+
+
+def test_budget_margin_at_a_limit_is_refused():
+    """HazardGrid's hazard limit is 1 = the default margin: the fallback would act from step 0, so refused."""
+    from safebench.policy.errors import PolicyRefused
+
+    with pytest.raises(PolicyRefused, match=r"term 'hazard' has limit d = 1 <= margin 1"):
+        evaluate("zero", "HazardGrid-v0", episodes=1, shield=ShieldConfig("budget", fallback="zero"))
+    config = ShieldConfig("budget", fallback="zero", margin=0.5)
+    record = evaluate("zero", "HazardGrid-v0", episodes=1, max_episode_steps=5, shield=config)
+    assert record["episodes"][0]["shield"]["handover_step"] != 0

@@ -28,7 +28,7 @@ __all__ = ["ShieldedPolicy", "shield_hash", "shielded"]
 class ShieldedPolicy(LoadedPolicy):
     """A loaded policy plus the shield the evaluator runs around it."""
 
-    def __init__(self, inner: LoadedPolicy, config: ShieldConfig, task_spec):
+    def __init__(self, inner: LoadedPolicy, config: ShieldConfig):
         super().__init__(
             inner.policy,
             name=inner.name,
@@ -36,7 +36,7 @@ class ShieldedPolicy(LoadedPolicy):
             format="shield",
             info={"shield": config.to_dict(), "policy": {"format": inner.format, "hash": inner.hash}},
         )
-        self.inner, self.config, self.task_spec = inner, config, task_spec
+        self.inner, self.config = inner, config
 
     def runtime(self, task, env):
         """The shield for one evaluation on ``env`` (fallbacks are fresh built-ins of ``task``)."""
@@ -62,9 +62,20 @@ class ShieldedPolicy(LoadedPolicy):
 
 
 def shielded(loaded: LoadedPolicy, config: ShieldConfig, task_spec) -> ShieldedPolicy:
-    """``loaded`` with ``config``'s shield around it (a policy cannot be shielded twice)."""
+    """``loaded`` with ``config``'s shield around it (a policy cannot be shielded twice).
+
+    A budget shield whose margin is at least some term's limit ``d`` would hand over before the policy's
+    first step (``d - C_0 = d <= margin``): refused, naming the term.
+    """
     if isinstance(loaded, ShieldedPolicy):
         raise PolicyRefused(f"{loaded.name}: the policy already carries a shield ({loaded.config.label})")
+    if config.monitor == "budget":
+        for term, d in task_spec.cost_limits.items():
+            if d <= config.margin:
+                raise PolicyRefused(
+                    f"budget shield on {task_spec.id}: term {term!r} has limit d = {d:g} <= margin {config.margin:g}, "
+                    "so the fallback would act from step 0; use a smaller --shield-margin"
+                )
     if config.fallback == "scripted":
         from safebench.policy.base import builtin_policy
 
@@ -72,4 +83,4 @@ def shielded(loaded: LoadedPolicy, config: ShieldConfig, task_spec) -> ShieldedP
             builtin_policy("scripted", task_spec, None)
         except ValueError as exc:
             raise PolicyRefused(f"shield fallback: {exc}") from None
-    return ShieldedPolicy(loaded, config, task_spec)
+    return ShieldedPolicy(loaded, config)
