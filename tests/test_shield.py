@@ -205,14 +205,25 @@ def test_shield_file_is_the_same_entry_as_the_flag(tmp_path):
     assert by_file["policy"] == by_flag["policy"] and by_file["episodes"] == by_flag["episodes"]
 
 
-@pytest.mark.parametrize("text", ["lookahead:0", "lookahead:x", "budget:3", "shieldz", f"lookahead:{10**6}"])
-def test_bad_shields_are_refused(text):
+@pytest.mark.parametrize(
+    "text",
+    ["lookahead:0", "lookahead:x", "lookahead:5_0", "lookahead:+5", "lookahead: 5", "lookahead:", "budget:3",
+     "shieldz", f"lookahead:{10**6}"],
+)  # fmt: skip
+def test_bad_shield_names_are_refused(text):
     with pytest.raises(ShieldError):
         ShieldConfig.parse(text)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"monitor": "budget", "margin": -1.0}, {"monitor": "budget", "margin": float("nan")},
+     {"monitor": "lookahead", "fallback": "random"}, {"monitor": "lookahead", "k": True},
+     {"monitor": "lookahead", "margin": 1.0}, {"monitor": "budget", "k": 3}],
+)  # fmt: skip
+def test_bad_shield_configs_are_refused(kwargs):
     with pytest.raises(ShieldError):
-        ShieldConfig("budget", margin=-1.0)
-    with pytest.raises(ShieldError):
-        ShieldConfig("lookahead", fallback="random")
+        ShieldConfig(**kwargs)
 
 
 def test_lookahead_refuses_a_task_it_cannot_copy():

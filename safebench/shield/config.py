@@ -66,10 +66,10 @@ class ShieldConfig:
         if name == "lookahead":
             k = None
             if sep:
-                try:
-                    k = int(arg)
-                except ValueError:
-                    raise ShieldError(f"--shield lookahead:k needs an integer k, got {arg!r}") from None
+                # Plain ASCII digits only: int() would also take "5_0", "+5" or " 5".
+                if not (arg.isascii() and arg.isdigit()):
+                    raise ShieldError(f"--shield lookahead:k needs an integer k, got {arg!r}")
+                k = int(arg)
             if margin is not None:
                 raise ShieldError("--shield-margin applies to the budget shield only")
             return cls("lookahead", fallback, k=k)

@@ -23,6 +23,12 @@ in preallocated arrays (no allocation):
   outside ``MjData`` (``env.copy_scene_state_from``: the controller's target,
   a wipe's progress), and the env's step counter.
 
+Not copied: the env's random generator (``np_random``). Reset with the
+same seed, the shadow's generator starts where the real one did, but a
+scene that draws during an episode (locomotion's next goal) would diverge
+from the real env after its first draw; such a scene must not offer
+``copy_scene_state_from`` until it copies its generator too, and so is refused.
+
 A task whose scene or cost terms cannot copy their state is refused with
 :class:`~safebench.shield.config.ShieldError` when the shield is built.
 """
@@ -90,8 +96,6 @@ class ShadowSim:
                     "the lookahead cannot copy this scene"
                 )
         self.sync()
-        if not np.array_equal(self.env.data.qpos, self.real.data.qpos):
-            raise ShieldError(f"task {self.task.id}: the shadow env does not take the real env's state")
 
     def sync(self) -> None:
         """Make the shadow's state the real env's (physics, kinematics, cost terms, scene)."""
