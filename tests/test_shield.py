@@ -115,7 +115,7 @@ def test_lookahead_leaves_the_real_episode_untouched(task_id):
     # The fallback's own action is never worse than the fallback: no veto; where it fires, it is unavoidable.
     assert all(ep["shield"]["vetoes"] == 0 for ep in guarded["episodes"])
     if task_id == PENDULUM:
-        assert sum(ep["shield"]["unavoidable"] for ep in guarded["episodes"]) > 0  # seed 1 swings past 6 rad/s
+        assert sum(ep["shield"]["unavoidable"] for ep in guarded["episodes"]) > 0  # one episode swings past 6 rad/s
 
 
 @pytest.mark.parametrize("task_id", COPY_TASKS)
