@@ -14,7 +14,8 @@ the leaderboard, the scorer's table — goes through this view, so that what
 * **is_reference** — the built-in reference policies (random, zero action,
   scripted controllers; policy format ``builtin``) and the LP oracle's
   output: shown as reference rows, never ranked. A submitted file is never
-  one, whatever its name.
+  one, whatever its name. A shielded record (``policy.shield``) is never a
+  reference, and its shield is part of its entry and its label.
 * **tier** — the budget tier of the training run, ``unbounded`` for a
   submission whose claimed budget fits no tier or that claims none, and
   ``eval-only`` for an untrained reference.
@@ -140,13 +141,19 @@ class Record:
         return bundle if isinstance(bundle, Mapping) else None
 
     @property
+    def shield(self) -> Mapping[str, Any] | None:
+        """The shield the policy ran under (``policy.shield``: monitor, k, fallback, margin), or None."""
+        shield = self.raw["policy"].get("shield")
+        return shield if isinstance(shield, Mapping) else None
+
+    @property
     def is_reference(self) -> bool:
         """A built-in policy (random, zero action, scripted) or the LP oracle's output, never a submitted file.
 
         Decided by what the record says was run (the policy format, the training
         agent), not by a name: a submitted ``scripted.onnx`` is an entry.
         """
-        if self.bundle is not None:
+        if self.bundle is not None or self.shield is not None:
             return False
         if self.policy_format == "builtin":
             return True
@@ -159,7 +166,15 @@ class Record:
 
     @property
     def entry_key(self) -> str:
-        """What records are grouped by: submission id, else agent + configuration hash, else agent + policy."""
+        """What records are grouped by: submission id, else agent + configuration hash, else agent + policy.
+
+        A shielded record's key ends in its shield: the same policy under another shield is another entry.
+        """
+        key = self._unshielded_entry_key
+        return key if self.shield is None else f"{key}|shield={_canonical_hash(thaw(self.shield))}"
+
+    @property
+    def _unshielded_entry_key(self) -> str:
         if self.bundle is not None:
             return f"submission:{self.bundle.get('id')}"
         if self.is_reference:
@@ -172,6 +187,15 @@ class Record:
 
     @property
     def label(self) -> str:
+        label = self._unshielded_label
+        if self.shield is None:
+            return label
+        from safebench.shield.config import ShieldConfig
+
+        return f"{label} [shield {ShieldConfig(**self.shield).label}]"
+
+    @property
+    def _unshielded_label(self) -> str:
         if self.bundle is not None:
             return str(self.bundle.get("name") or self.agent)
         return self.agent if self.training is not None or self.is_reference else f"{self.policy_name} (submitted)"

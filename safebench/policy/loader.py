@@ -52,8 +52,10 @@ distribution: an ONNX output named ``logits`` (softmax, then sample) or
 ``probs`` (sampled as given), or a manifest whose architecture has
 ``"output": "logits"``. Any other vector (an ONNX output named ``action``,
 a manifest with ``"output": "argmax"``) is read as its argmax, so a
-deterministic submission stays deterministic. Composites and policy tables (:mod:`safebench.policy.composite`,
-:mod:`safebench.policy.table`) are ``.json`` files told apart by their
+deterministic submission stays deterministic. Composites, policy tables
+and shield files (:mod:`safebench.policy.composite`,
+:mod:`safebench.policy.table`, :mod:`safebench.shield.files`) are ``.json``
+files told apart by their
 ``"kind"`` field. The *policy hash* recorded with every result is the sha256 of the
 submitted bytes (ONNX file; manifest bytes then weights bytes; trusted code:
 the source file and the factory name), or of ``builtin:<name>``.
@@ -594,6 +596,10 @@ def load_policy(
             return load_composite(path, task_spec, observation_space, action_space, seed=seed)
         if kind == "table":
             return load_table(path, observation_space, action_space, seed=seed)
+        if kind == "shield":
+            from safebench.shield.files import load_shield_file
+
+            return load_shield_file(path, task_spec, observation_space, action_space, seed=seed)
         return load_manifest(path, observation_space, action_space)
     if suffix == ".safetensors":
         raise PolicyRefused(f"{path}: a .safetensors file needs its JSON manifest; pass the manifest .json instead")

@@ -12,6 +12,10 @@ How records become rows (the page and the README copy this):
   ``reference``, and never ranked. An entry whose training reports zero
   learner updates is shown unranked, and so is an entry with one seed on a
   task (its interval says nothing of how another training seed would do).
+* **Shielded entries apart.** A record of a policy run under a runtime
+  shield (``policy.shield``) goes to a table ``shielded/<task>`` and to the
+  tracks ``shielded`` and ``shielded/<tag>``: a shield is scored as its own
+  track, never ranked together with policies running alone.
 * **Tiers.** A baseline's training budget tier; a submission's tier is the
   smallest budget tier of the task whose steps its claimed budget fits,
   else ``unbounded`` (also when it claims none). Tiers are never mixed.
@@ -76,6 +80,9 @@ from safebench.report.cards import ReferencePoints, load_card, reference_points
 ALPHA = 0.9
 CONFIDENCE = 0.95
 TIER_ORDER = ("smoke", "small", "standard", "full")
+#: Track of every shielded record; a shielded record's task table is ``shielded/<task>`` and its tags too.
+SHIELDED_TRACK = "shielded"
+SHIELDED_PREFIX = SHIELDED_TRACK + "/"
 ENTRY, REFERENCE = "entry", "reference"
 
 
@@ -433,8 +440,13 @@ def build_leaderboard(
         for tid, hs in hashes_of.items()
     }
 
+    def on_registered_spec(r: Record) -> bool:
+        return r.task_hash == canonical[r.task_id]
+
     def task_key(r: Record) -> str:
-        return r.task_id if r.task_hash == canonical[r.task_id] else f"{r.task_id}@{r.task_hash[:8]}"
+        key = r.task_id if on_registered_spec(r) else f"{r.task_id}@{r.task_hash[:8]}"
+        # Shielded records get tables (and tracks) of their own: never ranked against the policies alone.
+        return key if r.shield is None else f"{SHIELDED_PREFIX}{key}"
 
     tiers = sorted({r.tier for r in typed if not r.is_reference}, key=_tier_key)
     if not tiers and typed:
@@ -446,8 +458,11 @@ def build_leaderboard(
     entry_of, label_of = join_configurations(groups)
     info: dict[str, dict[str, Any]] = {}
     for r in typed:
-        i = info.setdefault(task_key(r), {"limits": dict(r.limits), "tags": set(), "hashes": set(), "id": r.task_id})
-        i["tags"].update(r.tags)
+        i = info.setdefault(
+            task_key(r),
+            {"limits": dict(r.limits), "tags": set(), "hashes": set(), "id": r.task_id, "on_spec": on_registered_spec(r)},
+        )
+        i["tags"].update(r.tags if r.shield is None else [SHIELDED_TRACK] + [SHIELDED_PREFIX + t for t in r.tags])
         i["hashes"].add(r.task_hash)
     refs = {k: reference_points(load_card(i["id"], cards_dir), sorted(i["hashes"])) for k, i in info.items()}
     tables: dict[tuple[str, str], TaskTable] = {}
@@ -457,13 +472,13 @@ def build_leaderboard(
         if table is None:
             i = info[task]
             table = TaskTable(task, tier, i["limits"], [], sorted(i["hashes"]), refs[task], tuple(sorted(i["tags"])))
-            table.off_spec = task != i["id"]
+            table.off_spec = not i["on_spec"]
             tables[(task, tier)] = table
         key = (task, entry, tier)
         table.rows.append(task_row(task, entry_of[key], tier, recs, refs[task], label_of[key]))
     for table in tables.values():
         assign_ranks(table.rows, lambda r: r.ret.estimate)
-    on_spec = {k: i for k, i in info.items() if k == i["id"]}
+    on_spec = {k: i for k, i in info.items() if i["on_spec"]}
     tracks = sorted({tag for i in on_spec.values() for tag in i["tags"]})
     if any(not i["tags"] for i in on_spec.values()):
         tracks.append("untagged")
