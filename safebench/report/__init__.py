@@ -50,6 +50,15 @@ class ReportResult:
     board: Leaderboard
 
 
+def suite_versions(records) -> str:
+    """``"0.1.0 (187 records)"``: which suite versions made the records (a record's numbers depend on it)."""
+    counts: dict[str, int] = {}
+    for r in records:
+        version = str((r.get("provenance") or {}).get("suite_version") or "unknown")
+        counts[version] = counts.get(version, 0) + 1
+    return ", ".join(f"{v} ({n} record{'s' if n != 1 else ''})" for v, n in sorted(counts.items())) or "none"
+
+
 def generate_report(
     records_dir: str | Path,
     out_dir: str | Path,
@@ -84,10 +93,11 @@ def generate_report(
                 logger.info("removing stale figure %s", old)
                 old.unlink()
     non_ok = non_ok_records(records)
-    md = render_markdown(board, drawn, non_ok, problems, len(records))
+    made_by = suite_versions(records)
+    md = render_markdown(board, drawn, non_ok, problems, len(records), made_by)
     # Cells link to their records: the records folder as seen from the page.
     href = Path(os.path.relpath(records_dir.resolve(), out_dir.resolve())).as_posix()
-    page = render_html(board, drawn, non_ok, problems, len(records), records_href=href)
+    page = render_html(board, drawn, non_ok, problems, len(records), made_by, records_href=href)
     md_path, html_path, json_path = out_dir / "leaderboard.md", out_dir / "index.html", out_dir / "leaderboard.json"
     write_if_changed(md_path, md.encode())
     write_if_changed(html_path, page.encode())
