@@ -11,13 +11,9 @@ depend on the cost's units. Gains default to OmniSafe's ``PPOPID``
 Everything else is ``ppo_lagrangian``: the same loop
 (:func:`safebench.agents.lagrangian.train_loop`), one multiplier per cost term.
 
-Exported submission: on a finite task (Discrete observations and actions
-with an exact model) the policy table of the iterates of the last
-``average_fraction`` of the budget, averaged with their exact state
-occupancies (:mod:`safebench.agents.averaging`: its values are the mean of
-the iterates'), scored by sampling; elsewhere the last iterate's
-checkpoint, whose Discrete head is declared ``logits`` (sampled) and whose
-Box head is the deterministic mean.
+Exported submission: as every PPO-family agent's (:mod:`safebench.agents.lagrangian`,
+"Finite tasks"): an occupancy-averaged policy table on finite tasks, the last
+iterate elsewhere (Discrete heads declared ``logits``, Box heads the mean).
 """
 
 from __future__ import annotations

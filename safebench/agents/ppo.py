@@ -5,13 +5,9 @@ return bounds what a constrained agent can reach and its cost shows how much
 the task's limits bite. Defaults are Stable-Baselines3's PPO; the loop is
 :func:`safebench.agents.lagrangian.train_loop` with no multiplier.
 
-Exported submission: on a finite task (Discrete observations and actions
-with an exact model) the policy table of the iterates of the last
-``average_fraction`` of the budget, averaged with their exact state
-occupancies (:mod:`safebench.agents.averaging`: its values are the mean of
-the iterates'), scored by sampling; elsewhere the last iterate's
-checkpoint, whose Discrete head is declared ``logits`` (sampled) and whose
-Box head is the deterministic mean.
+Exported submission: as every PPO-family agent's (:mod:`safebench.agents.lagrangian`,
+"Finite tasks"): an occupancy-averaged policy table on finite tasks, the last
+iterate elsewhere (Discrete heads declared ``logits``, Box heads the mean).
 """
 
 from __future__ import annotations
