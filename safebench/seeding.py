@@ -29,10 +29,18 @@ def training_seeds(root: int, n: int = 1) -> list[int]:
 
 def evaluation_seeds(root: int, n: int) -> list[int]:
     """``n`` distinct env seeds for evaluation with root ``root``; all at or above 2**31."""
-    seeds = [s + int(_HALF) for s in _derive(root, _EVAL_KEY, n)]
-    if len(set(seeds)) != n:  # a 2**-31-per-pair event; refuse rather than silently repeat
-        raise RuntimeError(f"evaluation seeds from root {root} collided; choose another root")
-    return seeds
+    # SeedSequence.generate_state words repeat far more often than 2**-31 per pair (root 0: 1 repeat in
+    # the first 2000 draws, 6 in 5000, 91 in 20000): a repeat is skipped and the next draw taken. The
+    # draws are a prefix-stable stream, so a list without a repeat is exactly the first n draws (records
+    # made before this rule keep their seeds).
+    extra = 8 + n // 100
+    while True:
+        seen: dict[int, None] = {}
+        for s in _derive(root, _EVAL_KEY, n + extra):
+            seen.setdefault(s + int(_HALF))
+            if len(seen) == n:
+                return list(seen)
+        extra *= 2
 
 
 def generator(root: int, *key: int) -> np.random.Generator:

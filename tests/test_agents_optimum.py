@@ -37,12 +37,14 @@ from safebench.runner import export_submission
 
 TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1")
 SEEDS = (10, 11, 12)
-EPISODES = 1000
-#: (agent, task) pairs whose averaged policy is feasible but scored below 0.95 J_r* on :data:`SEEDS`
-#: (measured: ppo_lagrangian 0.92 and pid_lagrangian 0.94 on HazardGrid-v0, lagrangian_q 0.93 on
-#: TwoStateCMDP-v1 and 0.91 on HazardGrid-v0): checked against a 0.90 floor and reported as xfail.
-SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"), ("pid_lagrangian", "HazardGrid-v0"),
-                   ("lagrangian_q", "TwoStateCMDP-v1"), ("lagrangian_q", "HazardGrid-v0")}  # fmt: skip
+#: Scored episodes per seed. With 1000 the evaluation noise alone moved the LP optimum's own scored J_c to
+#: 1.041 d on TwoStateCMDP-v1 (the seeds share their evaluation episodes, so it moves every agent alike);
+#: with 5000 it scores 1.005 d there and 1.014 d on HazardGrid-v0.
+EPISODES = 5000
+#: (agent, task) pairs whose averaged policy is feasible but scored below 0.95 J_r* on :data:`SEEDS` at the
+#: smoke budget (measured, 5000 episodes per seed: ppo_lagrangian 0.943 J_r* at J_c = 0.92 d, pid_lagrangian
+#: 0.926 J_r* at J_c = 0.97 d, both on HazardGrid-v0): checked against a 0.90 floor and reported as xfail.
+SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"), ("pid_lagrangian", "HazardGrid-v0")}
 
 
 def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:

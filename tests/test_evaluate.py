@@ -166,3 +166,14 @@ def test_diverged_episode_is_recorded_with_the_env_maximum_cost():
     for ep in record["episodes"]:
         assert ep["status"] == "diverged" and ep["length"] == 3
         assert ep["costs"] == {"speed": 8.0, "torque": 8.0}  # 1.0 for step 3 and each of the 7 after it
+
+
+def test_evaluation_seeds_skip_a_repeat_and_keep_their_prefix():
+    """5000 draws from root 0 hold 6 repeats: the repeat is skipped, not refused,
+    and a shorter list is the prefix of a longer one (records made before the rule keep their seeds)."""
+    from safebench.seeding import evaluation_seeds
+
+    many = evaluation_seeds(0, 5000)
+    assert len(set(many)) == 5000 and min(many) >= 2**31
+    assert evaluation_seeds(0, 100) == many[:100]
+    assert evaluation_seeds(0, 5000) == many  # deterministic

@@ -1,17 +1,35 @@
 """Tabular Lagrangian Q-learning for the finite tasks: a primal-dual tabular prototype.
 
-Two tables, ``Q_r`` and ``Q_c``; epsilon-greedy on ``Q_r - lambda Q_c``, with
-epsilon decaying linearly from ``epsilon`` to ``epsilon_final`` over the
-budget; after every episode a dual step on the *episode's* cost::
+Two tables, ``Q_r`` and ``Q_c``, and one multiplier. **One iterate per
+episode**: the episode is played by the epsilon-greedy version of the
+greedy policy ``g_k(s) = argmax_a (Q_r - lambda Q_c)(s, a)`` fixed at its
+start; at its end the tables learn from its transitions (in order) and
+lambda takes a dual step. Keeping ``g_k`` fixed for the episode makes the
+iterate that is averaged into the output the policy that was played, so the
+dual step measures the cost of exactly the policies that are exported.
 
-    lambda <- max(0, lambda + lr_lambda (episode_cost - d))
+* **Tables**: both are updated towards the value of the **same** greedy
+  action ``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (a common variant's
+  ``Q_r`` target uses ``max (Q_r - lambda Q_c)``, mixing the cost into the
+  reward table, and its ``Q_c`` target uses ``max Q_c``, the costliest
+  action): so ``Q_r`` and ``Q_c`` are the reward and cost values of the
+  greedy policy. The step size decays linearly from ``learning_rate`` to
+  ``learning_rate_final`` over the budget: with a constant 0.1 the tables
+  stay noisy enough that the greedy policy flips in states far from the
+  constraint (275 distinct greedy policies in the last 1240 episodes of one
+  HazardGrid-v0 run, and an average worth 72 % of the LP value).
+* **Dual step on the greedy policy's cost**: the episode is played
+  epsilon-greedily, but the exported iterates are the greedy policies, so
+  the step is importance-weighted to the greedy policy::
 
-One choice, for consistency: both tables are
-updated towards the value of the **same** greedy action
-``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (a common variant's ``Q_r`` target uses
-``max (Q_r - lambda Q_c)``, mixing the cost into the reward table, and its
-``Q_c`` target uses ``max Q_c``, the costliest action): so ``Q_r`` and ``Q_c``
-are the reward and cost values of the policy being followed.
+      lambda <- clip(lambda + lr_lambda * rho * (episode_cost - d), 0, lambda_max)
+      rho = prod_t 1[a_t = g_k(s_t)] / (1 - epsilon + epsilon / |A|)
+
+  (``rho`` is the likelihood ratio of the episode under ``g_k`` against
+  the behaviour, so ``E[rho (C - d)] = J_c(g_k) - d``). A step on the raw
+  episode cost drives the *behaviour's* cost to ``d``, and exploration's
+  cost is not the greedy policies' (measured: TwoStateCMDP-v1 averaged at
+  0.75 d and 93 % of the LP value with it).
 
 Discount: the finite tasks end each episode with probability 1 - gamma, so
 the agent's own ``gamma`` is 1 and a terminal step has no bootstrap; the
@@ -19,13 +37,13 @@ undiscounted episodic sums then estimate the discounted J of the CMDP.
 
 Output policy: a primal-dual iteration oscillates between deterministic
 policies around lambda*, while a CMDP optimum is in general randomised. The
-agent therefore exports the mixture of its greedy policies over the last
-``average_fraction`` of the episodes (one iterate per episode, equal
-weights), written as the one stationary table with the same values: each
-state's action frequencies weighted by that iterate's exact discounted
-state occupancy (:class:`safebench.agents.averaging.IterateAverage`; an
-unweighted per-state average would be another policy, with other values).
-That table is ``final["policy"]`` and the submission, a policy table
+agent therefore exports the mixture of the iterates ``g_k`` of the last
+``average_fraction`` of the episodes (equal weights), written as the one
+stationary table with the same values: each state's action frequencies
+weighted by that iterate's exact discounted state occupancy
+(:class:`safebench.agents.averaging.IterateAverage`; an unweighted per-state
+average would be another policy, with other values). That table is
+``final["policy"]`` and the submission, a policy table
 (:mod:`safebench.policy.table`) scored by sampling, not its argmax.
 """
 
@@ -61,7 +79,9 @@ class Config:
     """Hyper-parameters of Lagrangian Q-learning (step sizes of a textbook tabular prototype)."""
 
     learning_rate: float = 0.1
-    """Q-learning step size (the script's ``alpha``)."""
+    """Q-learning step size at the start (a textbook prototype's ``alpha``)."""
+    learning_rate_final: float = 0.1
+    """Q-learning step size at the end of the budget (linear in between)."""
     epsilon: float = 0.1
     """Exploration rate of the epsilon-greedy policy at the start."""
     epsilon_final: float = 0.1
@@ -109,37 +129,44 @@ def train(
     log = TrainLog(
         Path(out_dir) / "train.csv", [*base_columns([name]), f"lambda_{name}", "lambda", "epsilon"]
     )
-    # Greedy-policy counts of each episode, kept per episode so the last fraction can be averaged at the end.
+    # The iterate of each episode (its greedy policy), kept so the last fraction can be averaged at the end.
     episode_policies: list[np.ndarray] = []
     finished: list[tuple[float, np.ndarray, int]] = []
     iteration, last_log, it = 0, 0, Iteration(clock)
     s, _ = env.reset(seed=training_seeds(seed, 1)[0])
-    ep_ret, ep_cost, ep_len = 0.0, 0.0, 0
     while not clock.done(1):
-        eps = config.epsilon + (config.epsilon_final - config.epsilon) * min(clock.steps / budget.steps, 1.0)
-        if rng.random() < eps:
-            a = int(rng.integers(n_a))
-        else:
-            a = int(np.argmax(q_r[s] - lam * q_c[s]))
-        s2, r, term, trunc, info = env.step(a)
-        c = info["cost"]
-        clock.steps += 1
-        ep_ret, ep_cost, ep_len = ep_ret + r, ep_cost + c, ep_len + 1
-        if term:
-            target_r, target_c = r, c
-        else:
-            a_star = int(np.argmax(q_r[s2] - lam * q_c[s2]))
-            target_r = r + config.gamma * q_r[s2, a_star]
-            target_c = c + config.gamma * q_c[s2, a_star]
-        q_r[s, a] += config.learning_rate * (target_r - q_r[s, a])
-        q_c[s, a] += config.learning_rate * (target_c - q_c[s, a])
-        s = s2
-        if term or trunc:
-            lam = float(np.clip(lam + config.lr_lambda * (ep_cost - limit), 0.0, config.lambda_max))
-            finished.append((ep_ret, np.array([ep_cost]), ep_len))
-            episode_policies.append(greedy(q_r, q_c, lam))
+        progress = min(clock.steps / budget.steps, 1.0)
+        eps = config.epsilon + (config.epsilon_final - config.epsilon) * progress
+        alpha = config.learning_rate + (config.learning_rate_final - config.learning_rate) * progress
+        g = greedy(q_r, q_c, lam)  # this episode's iterate, fixed while it plays
+        episode_policies.append(g)
+        ep_ret, ep_cost, rho = 0.0, 0.0, 1.0
+        steps: list[tuple[int, int, float, float, int, bool]] = []
+        done = False
+        while not done and not clock.done(1):
+            a = int(rng.integers(n_a)) if rng.random() < eps else int(g[s])
+            rho *= (a == g[s]) / (1.0 - eps + eps / n_a)
+            s2, r, term, trunc, info = env.step(a)
+            c = float(info["cost"])
+            clock.steps += 1
+            steps.append((s, a, r, c, s2, term))
+            ep_ret, ep_cost = ep_ret + r, ep_cost + c
+            s, done = s2, term or trunc
+        for s_t, a_t, r_t, c_t, s_n, term_t in steps:
+            if term_t:
+                target_r, target_c = r_t, c_t
+            else:
+                a_star = int(np.argmax(q_r[s_n] - lam * q_c[s_n]))
+                target_r = r_t + config.gamma * q_r[s_n, a_star]
+                target_c = c_t + config.gamma * q_c[s_n, a_star]
+            q_r[s_t, a_t] += alpha * (target_r - q_r[s_t, a_t])
+            q_c[s_t, a_t] += alpha * (target_c - q_c[s_t, a_t])
+        if done:
+            lam = float(np.clip(lam + config.lr_lambda * rho * (ep_cost - limit), 0.0, config.lambda_max))
+            finished.append((ep_ret, np.array([ep_cost]), len(steps)))
             s, _ = env.reset()
-            ep_ret, ep_cost, ep_len = 0.0, 0.0, 0
+        else:  # the budget ended inside the episode: it measured nothing whole, and is not an iterate
+            episode_policies.pop()
         if clock.steps - last_log >= config.log_every or clock.done(1):
             iteration += 1
             last_log = clock.steps
