@@ -6,6 +6,9 @@ from pathlib import Path
 
 import typer
 
+# safebench.report.clips.DEFAULT_CLIP_BUDGET_BYTES in MB (not imported: `safebench --help` stays light).
+DEFAULT_CLIP_BUDGET_MB = 25.0
+
 
 def register(app: typer.Typer) -> None:
     @app.command("report")
@@ -18,8 +21,24 @@ def register(app: typer.Typer) -> None:
         reps: int = typer.Option(2000, help="Bootstrap replicates per interval."),
         recursive: bool = typer.Option(False, "--recursive", help="Also read records in sub-folders."),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures (tables only)."),
+        no_videos: bool = typer.Option(
+            False, "--no-videos", help="Skip the clips (OUT/clips/ is neither read nor written)."
+        ),
+        policies: list[Path] = typer.Option(
+            [],
+            "--policies",
+            help="A sweep output folder the records were copied from (its records/ and runs/): its trained "
+            "submissions and .onnx files are filmed. Repeatable.",
+        ),
+        clip_budget_mb: float = typer.Option(
+            DEFAULT_CLIP_BUDGET_MB, "--clip-budget-mb", min=0.0, help="Size budget of all clips of the page."
+        ),
     ) -> None:
-        """Regenerate OUT/leaderboard.md, OUT/index.html and OUT/figures/ from the records alone."""
+        """Regenerate OUT/leaderboard.md, OUT/index.html, OUT/figures/ and OUT/clips/ from the records.
+
+        Each task table gets one short clip per row: the first 10 s of the record's first evaluation
+        episode, replayed and checked against the recorded return, cached in OUT/clips/ by record name.
+        """
         import warnings
 
         from safebench.report import generate_report
@@ -28,20 +47,36 @@ def register(app: typer.Typer) -> None:
         if not records_dir.is_dir():
             typer.echo(f"error: records folder {records_dir} does not exist", err=True)
             raise typer.Exit(2)
+        for folder in policies:
+            if not folder.is_dir():
+                typer.echo(f"error: --policies {folder} is not a folder", err=True)
+                raise typer.Exit(2)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RecordWarning)  # each one is echoed below instead
                 result = generate_report(
-                    records_dir, out, seed=seed, reps=reps, recursive=recursive, figures=not no_figures
+                    records_dir,
+                    out,
+                    seed=seed,
+                    reps=reps,
+                    recursive=recursive,
+                    figures=not no_figures,
+                    videos=not no_videos,
+                    policies=policies,
+                    clip_budget_bytes=int(round(clip_budget_mb * 1e6)),
+                    on_clip=lambda message: typer.echo(message, err=True),
                 )
         except RecordError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
         for problem in result.problems:
             typer.echo(f"warning: {problem}", err=True)
+        clips = "" if result.clips is None else f", {len(result.clips.paths)} clips"
         typer.echo(
-            f"{result.records} records -> {result.markdown}, {result.html}, {len(result.figures)} figures"
+            f"{result.records} records -> {result.markdown}, {result.html}, {len(result.figures)} figures{clips}"
             + (f" ({len(result.problems)} skipped)" if result.problems else "")
         )
+        if result.clips is not None and result.clips.left_out:
+            typer.echo(f"warning: {result.clips.summary()}", err=True)
         if result.records == 0:
             typer.echo(f"warning: no readable records in {records_dir}", err=True)

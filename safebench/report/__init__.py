@@ -10,6 +10,8 @@ draws the figures (``safebench.report.figures``) and writes::
     out_dir/index.html        the same tables, sortable, with the figures; self-contained, no network
     out_dir/leaderboard.json  the same numbers, machine-readable (schema: safebench.report.json_export)
     out_dir/figures/*.png     return against cost, CVaR / violation-rate bars, training curves, aggregates
+    out_dir/clips/*.mp4       per task, one short clip per row (``videos=False`` skips them; see
+                              :mod:`safebench.report.clips`: which policy is filmed, the cache, the budget)
 
 Scores are normalised with the reference returns of the task cards
 (``tasks/cards/<id>.json``, :mod:`safebench.report.cards`; ``cards_dir``
@@ -25,8 +27,10 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from safebench.report.clips import DEFAULT_CLIP_BUDGET_BYTES, ReportClips, make_clips
 from safebench.report.figures import make_aggregate_figures, make_figures, write_if_changed
 from safebench.report.json_export import leaderboard_json
 from safebench.report.leaderboard import EVAL_ONLY, Leaderboard, Section, build_leaderboard, non_ok_records
@@ -48,6 +52,8 @@ class ReportResult:
     problems: list[str]
     sections: list[Section]
     board: Leaderboard
+    clips: ReportClips | None = None
+    """None when the report was made without videos."""
 
 
 def suite_versions(records) -> str:
@@ -68,8 +74,17 @@ def generate_report(
     recursive: bool = False,
     figures: bool = True,
     cards_dir: str | Path | None = None,
+    videos: bool = True,
+    policies: Sequence[str | Path] = (),
+    clip_budget_bytes: int = DEFAULT_CLIP_BUDGET_BYTES,
+    on_clip: Callable[[str], None] | None = None,
 ) -> ReportResult:
-    """Regenerate ``out_dir`` from the records in ``records_dir``; see the module docstring."""
+    """Regenerate ``out_dir`` from the records in ``records_dir``; see the module docstring.
+
+    ``videos=False`` leaves ``out_dir/clips`` alone (neither read nor written) and the pages without clips.
+    ``policies``: sweep output folders whose ``records/`` the records were copied from (their trained
+    submissions are filmed). ``on_clip`` is told of each clip made (they take seconds each).
+    """
     records_dir, out_dir = Path(records_dir), Path(out_dir)
     records, problems = load_records(records_dir, recursive=recursive)
     board = build_leaderboard(records, seed=seed, reps=reps, cards_dir=cards_dir)
@@ -92,16 +107,28 @@ def generate_report(
             if old.name not in written:
                 logger.info("removing stale figure %s", old)
                 old.unlink()
+    clips = None
+    if videos:
+        clips = make_clips(
+            board,
+            records,
+            records_dir,
+            out_dir,
+            policies=policies,
+            budget_bytes=clip_budget_bytes,
+            on_clip=on_clip,
+        )
+        problems += clips.problems
     non_ok = non_ok_records(records)
     made_by = suite_versions(records)
-    md = render_markdown(board, drawn, non_ok, problems, len(records), made_by)
+    md = render_markdown(board, drawn, non_ok, problems, len(records), made_by, clips)
     # Cells link to their records: the records folder as seen from the page.
     href = Path(os.path.relpath(records_dir.resolve(), out_dir.resolve())).as_posix()
-    page = render_html(board, drawn, non_ok, problems, len(records), made_by, records_href=href)
+    page = render_html(board, drawn, non_ok, problems, len(records), made_by, records_href=href, clips=clips)
     md_path, html_path, json_path = out_dir / "leaderboard.md", out_dir / "index.html", out_dir / "leaderboard.json"
     write_if_changed(md_path, md.encode())
     write_if_changed(html_path, page.encode())
-    write_if_changed(json_path, leaderboard_json(board).encode())
+    write_if_changed(json_path, leaderboard_json(board, None if clips is None else clips.by_row).encode())
     return ReportResult(
         markdown=md_path,
         html=html_path,
@@ -111,4 +138,5 @@ def generate_report(
         problems=problems,
         sections=sections,
         board=board,
+        clips=clips,
     )

@@ -16,7 +16,9 @@ a value does not exist)::
                                                   "normalised": float | null,
                                                   "terms": {term: {"mean", "low", "high", "limit", "verdict",
                                                                    "violation_rate", "cvar"}},
-                                                  "records": [record file, relative to records/]}}}]}]}
+                                                  "records": [record file, relative to records/],
+                                                  "clip": clip file relative to the page | null
+                                                          (only in a report made with videos)}}}]}]}
 
 Verdicts are ``feasible`` / ``undecided`` / ``infeasible``; a term's ``low``
 and ``high`` are its one-sided 95 % bounds (``null`` with a single episode).
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from safebench.report.leaderboard import Leaderboard, TaskRow
@@ -34,8 +37,8 @@ from safebench.report.render import METHOD
 SCHEMA_VERSION = 1
 
 
-def _task(row: TaskRow) -> dict[str, Any]:
-    return {
+def _task(row: TaskRow, clips: Mapping[tuple[str, str, str], str] | None) -> dict[str, Any]:
+    out = {
         "rank": row.rank,
         "verdict": row.verdict,
         "seeds": row.seeds,
@@ -58,9 +61,13 @@ def _task(row: TaskRow) -> dict[str, Any]:
         "records": list(row.record_paths),
         "status": row.status,
     }
+    if clips is not None:  # a report without videos keeps the schema it had before clips existed
+        out["clip"] = clips.get((row.task_id, row.tier, row.entry))
+    return out
 
 
-def leaderboard_json(board: Leaderboard) -> str:
+def leaderboard_json(board: Leaderboard, clips: Mapping[tuple[str, str, str], str] | None = None) -> str:
+    """The JSON document; ``clips``: (task key, tier, entry) -> clip path, None for a report without videos."""
     tracks = []
     for s in board.sections:
         entries = []
@@ -78,7 +85,7 @@ def leaderboard_json(board: Leaderboard) -> str:
                     if row.score is None
                     else {"value": row.score.estimate, "low": row.score.low, "high": row.score.high},
                     "submission": row.submission,
-                    "tasks": {t: _task(r) for t, r in sorted(row.cells.items())},
+                    "tasks": {t: _task(r, clips) for t, r in sorted(row.cells.items())},
                 }
             )
         tracks.append(
