@@ -171,11 +171,13 @@ class _Finder:
         policy, training = record["policy"], record.get("training") or {}
         if policy.get("shield") is not None:
             return  # a shield runs beside the policy at evaluation; a plain replay would not be the scored run
-        if policy["format"] == "builtin":
-            if policy["name"] in BUILTIN_POLICIES:
-                yield policy["name"], policy["hash"]
-            return
         submission = training.get("submission")
+        if policy["format"] == "builtin":
+            # A sweep's reference job records sha256("job:<id>") as the policy hash, the built-in's in its submission.
+            want = submission.get("sha256") if isinstance(submission, Mapping) else policy["hash"]
+            if policy["name"] in BUILTIN_POLICIES:
+                yield policy["name"], str(want)
+            return
         if isinstance(submission, Mapping) and isinstance(submission.get("path"), str):
             rel, want = submission["path"], str(submission.get("sha256"))
             if rel in BUILTIN_POLICIES:
