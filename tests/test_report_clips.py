@@ -14,7 +14,6 @@ import shutil
 from pathlib import Path
 
 import imageio_ffmpeg
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
