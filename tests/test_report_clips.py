@@ -149,6 +149,7 @@ def test_without_the_submission_and_under_a_tiny_budget(filmed, sweep, tmp_path)
 
 def _swap_in(sweep: Path, copy: Path, into: str, source: str) -> None:
     """Overwrite record ``into``'s submission in ``copy`` with record ``source``'s (a valid, other policy)."""
+
     def files(root: Path, name: str) -> list[Path]:
         sub = _read(root / "records" / f"{name}.json")["training"]["submission"]
         manifest = root / "records" / sub["path"]

@@ -63,6 +63,8 @@ NO_SUBMISSION = "no clip (submission not available)"
 NO_BUDGET = "no clip (page size budget reached)"
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
+_OURS_RE = re.compile(r"[0-9a-f]{16,64}")
+"""Names of the clips this module writes (record names): the only files of ``clips/`` it ever removes."""
 _SAME_DYNAMICS = ("entry_point", "kwargs", "control_freq", "costs")
 """Spec fields a record must share with the registered task to be filmed (tags, budgets, length may differ)."""
 
@@ -95,9 +97,7 @@ class ReportClips:
     problems: list[str]
 
     def summary(self) -> str:
-        text = (
-            f"{len(self.paths)} clip(s), {self.nbytes / 1e6:.2f} MB of the page's {self.budget / 1e6:g} MB budget"
-        )
+        text = f"{len(self.paths)} clip(s), {self.nbytes / 1e6:.2f} MB of the page's {self.budget / 1e6:g} MB budget"
         if self.left_out:
             text += f"; {self.left_out} clip(s) left out for the budget"
         return text + "."
@@ -271,34 +271,26 @@ def _tables_in_order(board: Leaderboard) -> list[TaskTable]:
     return [t for _, t in tables if any(r.kind == ENTRY for r in t.rows)]  # the tables the page shows
 
 
-def make_clips(
-    board: Leaderboard,
-    records: Sequence[Mapping[str, Any]],
-    records_dir: str | Path,
-    out_dir: str | Path,
-    *,
-    policies: Sequence[str | Path] = (),
-    budget_bytes: int = DEFAULT_CLIP_BUDGET_BYTES,
-    on_clip: Callable[[str], None] | None = None,
-) -> ReportClips:
-    """Film (or reuse) one clip per row of each shown task table into ``out_dir/clips``; see the module doc."""
-    from safebench.video import REPORT_CLIP_SIZE, VideoError, write_clip
+_NOT_FOUND = object()
 
-    if not (isinstance(budget_bytes, int) and budget_bytes >= 0):
-        raise ValueError(f"clip budget must be a non-negative number of bytes, got {budget_bytes!r}")
-    records_dir, out_dir = Path(records_dir), Path(out_dir)
-    clips_dir = out_dir / CLIPS_DIR
-    by_name = {str(r["name"]): r for r in records}
-    problems: list[str] = []
-    finder = _Finder(records_dir, [Path(p) for p in policies], problems)
-    result = ReportClips({}, {}, [], 0, 0, 0, budget_bytes, 0, problems)
-    sizes: dict[str, int] = {}  # clip file name -> bytes, each counted once (a reference is in every tier)
-    full = False
 
-    def film(row: TaskRow, record: Mapping[str, Any], task, probe: _Probe, path: Path, steps: int) -> bool:
-        loaded = finder.load(record, task, probe)
+class _Walk:
+    """One pass over the page's rows: what is on the page, what it weighs, what was left out."""
+
+    def __init__(self, finder: _Finder, clips_dir: Path, budget: int, on_clip: Callable[[str], None] | None):
+        self.finder, self.clips_dir, self.on_clip = finder, clips_dir, on_clip
+        self.result = ReportClips({}, {}, [], 0, 0, 0, budget, 0, finder.problems)
+        self.sizes: dict[str, int] = {}  # clip file name -> bytes, each counted once (a reference is in every tier)
+        self.full = False
+
+    def film(self, row: TaskRow, record: Mapping[str, Any], task, probe: _Probe, path: Path, steps: int):
+        """Write the clip; ``_NOT_FOUND`` without the policy, else None when filmed or the row's note if not."""
+        from safebench.video import REPORT_CLIP_SIZE, VideoError, write_clip
+
+        loaded = self.finder.load(record, task, probe)
         if loaded is None:
-            return False
+            return _NOT_FOUND
+        where = f"clip of {row.label} on {row.task_id} (record {record['name']})"
         episodes: list[dict[str, Any]] = []
         try:
             write_clip(
@@ -314,79 +306,98 @@ def make_clips(
             check_replay(record, episodes[0], steps)
         except ClipMismatch as exc:
             path.unlink(missing_ok=True)
-            problems.append(f"clip of {row.label} on {row.task_id} (record {record['name']}) left out: {exc}")
-            raise
-        except (VideoError, RuntimeError, ValueError) as exc:
+            self.result.problems.append(f"{where} left out: {exc}")
+            return "no clip (the replay did not match the record)"
+        except (VideoError, RuntimeError, ValueError) as exc:  # a policy that fails to run, an encoder failure
             path.unlink(missing_ok=True)
-            problems.append(f"clip of {row.label} on {row.task_id} (record {record['name']}) failed: {exc}")
-            raise ClipMismatch(str(exc)) from None
+            self.result.problems.append(f"{where} failed: {exc}")
+            return "no clip (filming failed)"
         finally:
             loaded.close()
-        result.made += 1
-        if on_clip is not None:
-            on_clip(f"clip {path.name}: {row.label} on {row.task_id} ({path.stat().st_size / 1024:.0f} kB)")
-        return True
+        self.result.made += 1
+        if self.on_clip is not None:
+            self.on_clip(f"clip {path.name}: {row.label} on {row.task_id} ({path.stat().st_size / 1024:.0f} kB)")
+        return None
 
+    def row(self, row: TaskRow, candidates: Sequence[tuple[str, Mapping[str, Any], Any]]) -> GalleryItem:
+        """The row's gallery item: the first candidate record with a cached clip or a policy to film."""
+        result = self.result
+        for name, record, task in candidates:
+            probe = self.finder.probe(task)
+            steps = clip_steps(task, probe.fps)
+            path = self.clips_dir / f"{name}{SUFFIX}"
+            on_page = path.name in self.sizes
+            cached = on_page or _valid_cached(path)
+            if self.full and not on_page:
+                # No more clips, cached or not: the page must not depend on what an earlier run left here.
+                if not cached and next(iter(self.finder.sources(record)), None) is None:
+                    continue
+                result.left_out += 1
+                return GalleryItem(row.label, None, NO_BUDGET)
+            if not cached:
+                note = self.film(row, record, task, probe, path, steps)
+                if note is _NOT_FOUND:
+                    continue
+                if note is not None:
+                    return GalleryItem(row.label, None, note)
+            elif not on_page:
+                result.reused += 1
+            if not on_page:
+                size = path.stat().st_size
+                if result.nbytes + size > result.budget:
+                    self.full = True  # the file is not on the page: the sweep of stale clips removes it
+                    result.left_out += 1
+                    return GalleryItem(row.label, None, NO_BUDGET)
+                self.sizes[path.name] = size
+                result.nbytes += size
+                result.paths.append(path)
+            src = f"{CLIPS_DIR}/{path.name}"
+            result.by_row[(row.task_id, row.tier, row.entry)] = src
+            return GalleryItem(row.label, src, caption(row.label, record, steps, probe.fps))
+        return GalleryItem(row.label, None, NO_SUBMISSION)
+
+
+def make_clips(
+    board: Leaderboard,
+    records: Sequence[Mapping[str, Any]],
+    records_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    policies: Sequence[str | Path] = (),
+    budget_bytes: int = DEFAULT_CLIP_BUDGET_BYTES,
+    on_clip: Callable[[str], None] | None = None,
+) -> ReportClips:
+    """Film (or reuse) one clip per row of each shown task table into ``out_dir/clips``; see the module doc."""
+    if not (isinstance(budget_bytes, int) and budget_bytes >= 0):
+        raise ValueError(f"clip budget must be a non-negative number of bytes, got {budget_bytes!r}")
+    records_dir, out_dir = Path(records_dir), Path(out_dir)
+    clips_dir = out_dir / CLIPS_DIR
+    by_name = {str(r["name"]): r for r in records}
+    finder = _Finder(records_dir, [Path(p) for p in policies], [])
+    walk = _Walk(finder, clips_dir, budget_bytes, on_clip)
     for table in _tables_in_order(board):
         items: list[GalleryItem] = []
         for row in table.rows:
-            names = [n for n in sorted(row.records) if n in by_name and _NAME_RE.fullmatch(n)]
             candidates = []
-            for name in names:
-                record = by_name[name]
+            for name in sorted(row.records):
+                record = by_name.get(name)
+                if record is None or not _NAME_RE.fullmatch(name) or not record.get("episodes"):
+                    continue
                 task = finder.task(record)
-                if task is not None and record.get("episodes"):
+                if task is not None:
                     candidates.append((name, record, task))
-            if not candidates:
-                continue  # the task does not build here: silently no clip, like a task that does not render
-            probe = finder.probe(candidates[0][2])
-            if not probe.renders:
-                continue  # a finite CMDP: no frames to show
-            item = GalleryItem(row.label, None, NO_SUBMISSION)
-            for name, record, task in candidates:
-                probe = finder.probe(task)
-                steps = clip_steps(task, probe.fps)
-                path = clips_dir / f"{name}{SUFFIX}"
-                src = f"{CLIPS_DIR}/{path.name}"
-                cached = path.name in sizes or _valid_cached(path)
-                if full and path.name not in sizes:
-                    # No more clips, cached or not: the page must not depend on what an earlier run left here.
-                    if not cached and next(iter(finder.sources(record)), None) is None:
-                        continue
-                    item = GalleryItem(row.label, None, NO_BUDGET)
-                    result.left_out += 1
-                    break
-                if not cached:
-                    try:
-                        if not film(row, record, task, probe, path, steps):
-                            continue
-                    except ClipMismatch:
-                        item = GalleryItem(row.label, None, "no clip (the replay did not match the record)")
-                        break
-                else:
-                    result.reused += path.name not in sizes
-                size = sizes.get(path.name, path.stat().st_size)
-                if path.name not in sizes and result.nbytes + size > budget_bytes:
-                    full = True
-                    item = GalleryItem(row.label, None, NO_BUDGET)
-                    result.left_out += 1
-                    break
-                if path.name not in sizes:
-                    sizes[path.name] = size
-                    result.nbytes += size
-                    result.paths.append(path)
-                item = GalleryItem(row.label, src, caption(row.label, record, steps, probe.fps))
-                result.by_row[(row.task_id, row.tier, row.entry)] = src
-                break
-            items.append(item)
+            # A task this install cannot build, or one that does not render (a finite CMDP): silently no clip.
+            if candidates and finder.probe(candidates[0][2]).renders:
+                items.append(walk.row(row, candidates))
         if items:
-            result.galleries[(table.task_id, table.tier)] = items
+            walk.result.galleries[(table.task_id, table.tier)] = items
     if clips_dir.is_dir():
         # Clips no longer on the page are stale (and those left out for the budget): only our own *.mp4 go.
         for old in sorted(clips_dir.glob(f"*{SUFFIX}")):
-            if old.name not in sizes and _NAME_RE.fullmatch(old.stem):
+            if old.name not in walk.sizes and _OURS_RE.fullmatch(old.stem):
                 logger.info("removing clip %s (not on the page)", old)
                 old.unlink()
+    result = walk.result
     logger.info("clips: %s (%d made, %d reused)", result.summary(), result.made, result.reused)
     return result
 
