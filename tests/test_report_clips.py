@@ -217,6 +217,29 @@ def test_a_replay_that_is_not_the_record_is_dropped(tmp_path):
         check_replay(zero, {**first, "length": 10}, 20)  # a clip cut at 20 steps must run to the cut
 
 
+def test_a_submitted_onnx_is_found_by_its_hash(tmp_path):
+    import torch
+
+    from safebench.export import torch_to_onnx
+
+    task = task_for(TASK, 40)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 1), torch.nn.Tanh())
+    folder = tmp_path / "submitted" / "mine"
+    onnx = torch_to_onnx(net, 3, folder / f"{TASK}.onnx")
+    records = tmp_path / "records"
+    evaluate(str(onnx), task, episodes=2, out_dir=records)
+    site = tmp_path / "site"
+    result = generate_report(records, site, reps=100, figures=False)
+    assert "<video" not in result.html.read_text() and NO_SUBMISSION in result.html.read_text()
+    # Found by its sha256 anywhere under a --policies folder (the file name does not matter).
+    onnx.rename(folder / "renamed.onnx")
+    result = generate_report(records, site, reps=100, figures=False, policies=[tmp_path / "submitted"])
+    assert result.clips.made == 1 and result.problems == []
+    assert "first 2 s of evaluation episode 1" not in result.html.read_text()
+    assert "evaluation episode 1, the whole of it (2 s, seed " in result.html.read_text()
+
+
 @pytest.mark.slow
 def test_first_clip_plays_in_chromium(filmed):
     browser = pytest.importorskip("test_report_browser", reason="the Chromium helpers of test_report_browser")
@@ -228,6 +251,11 @@ def test_first_clip_plays_in_chromium(filmed):
         target = cdp.send("Target.createTarget", {"url": "about:blank"})["targetId"]
         session = cdp.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
         cdp.send("Page.enable", {}, session)
+        cdp.send(
+            "Emulation.setDeviceMetricsOverride",
+            {"width": 390, "height": 844, "deviceScaleFactor": 1, "mobile": True},
+            session,
+        )
         cdp.send("Page.navigate", {"url": result.html.resolve().as_uri()}, session)
         cdp.wait_event("Page.loadEventFired", session)
         script = """new Promise(resolve => {
@@ -243,5 +271,10 @@ def test_first_clip_plays_in_chromium(filmed):
         state, ready, width, height, duration = out["result"]["value"]
         assert state == "loaded" and ready >= 2, out
         assert (width, height) == REPORT_CLIP_SIZE and duration == pytest.approx(10.0, abs=0.2)
+        # On a phone the gallery wraps: the page itself does not scroll sideways.
+        width = cdp.send(
+            "Runtime.evaluate", {"expression": "document.documentElement.scrollWidth", "returnByValue": True}, session
+        )["result"]["value"]
+        assert width <= 390 + 1
     finally:
         cdp.close()

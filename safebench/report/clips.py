@@ -61,6 +61,7 @@ CLIPS_DIR = "clips"
 SUFFIX = ".mp4"
 NO_SUBMISSION = "no clip (submission not available)"
 NO_BUDGET = "no clip (page size budget reached)"
+NO_SHIELD = "no clip (a shielded run: the replay does not run the shield)"
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
 _OURS_RE = re.compile(r"[0-9a-f]{16,64}")
@@ -354,6 +355,8 @@ class _Walk:
             src = f"{CLIPS_DIR}/{path.name}"
             result.by_row[(row.task_id, row.tier, row.entry)] = src
             return GalleryItem(row.label, src, caption(row.label, record, steps, probe.fps))
+        if all(record["policy"].get("shield") is not None for _, record, _ in candidates):
+            return GalleryItem(row.label, None, NO_SHIELD)
         return GalleryItem(row.label, None, NO_SUBMISSION)
 
 
