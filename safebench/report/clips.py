@@ -15,8 +15,12 @@ order and the first whose policy can be found is filmed:
   sha256 is the record's ``policy.hash``.
 
 Anything else (a file that is gone or changed, a shielded run, a manifest
-submission) shows "no clip". Only tasks that render (MuJoCo) get clips; a
-finite CMDP's table gets none.
+submission) shows "no clip". Submitted code is never run (no ``trust_code``).
+The episode is replayed on the spec the record was scored on, rebuilt from
+the record: its task id must be registered here with the same entry point,
+builder kwargs, control frequency and cost terms (tags, budgets and episode
+length may differ). A task that is not, and a task that does not render (a
+finite CMDP), gets no clips.
 
 The clip is the record's first evaluation episode
 (:func:`safebench.video.write_clip` on ``seeds.root``), cut at the first
