@@ -37,7 +37,7 @@ def register(app: typer.Typer) -> None:
         """Regenerate OUT/leaderboard.md, OUT/index.html, OUT/figures/ and OUT/clips/ from the records.
 
         Each task table gets one short clip per row: the first 10 s of the record's first evaluation
-        episode, replayed and checked against the recorded return, cached in OUT/clips/ by record name.
+        episode, replayed and checked against the record, cached in OUT/clips/ by record name.
         """
         import warnings
 
@@ -69,6 +69,8 @@ def register(app: typer.Typer) -> None:
         except RecordError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
+        for note in [] if result.clips is None else result.clips.problems:
+            typer.echo(f"warning: clip: {note}", err=True)
         for problem in result.problems:
             typer.echo(f"warning: {problem}", err=True)
         clips = "" if result.clips is None else f", {len(result.clips.paths)} clips"

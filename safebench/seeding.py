@@ -29,10 +29,14 @@ def training_seeds(root: int, n: int = 1) -> list[int]:
 
 def evaluation_seeds(root: int, n: int) -> list[int]:
     """``n`` distinct env seeds for evaluation with root ``root``; all at or above 2**31."""
-    # SeedSequence.generate_state words repeat far more often than 2**-31 per pair (root 0: 1 repeat in
-    # the first 2000 draws, 6 in 5000, 91 in 20000): a repeat is skipped and the next draw taken. The
-    # draws are a prefix-stable stream, so a list without a repeat is exactly the first n draws (records
-    # made before this rule keep their seeds).
+    # The draws repeat far more often than 2**-31 per pair would give (root 0: 2 repeats in the first
+    # 5000, 18 in 20000): a repeat is skipped and the next draw taken. The draws are a prefix-stable
+    # stream, so a list without a repeat is exactly the first n draws (records made before this rule
+    # keep their seeds).
+    if not isinstance(n, int | np.integer) or n < 0:
+        raise ValueError(f"the number of evaluation seeds must be a non-negative integer, got {n!r}")
+    if n == 0:
+        return []
     extra = 8 + n // 100
     while True:
         seen: dict[int, None] = {}

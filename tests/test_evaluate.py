@@ -169,9 +169,15 @@ def test_diverged_episode_is_recorded_with_the_env_maximum_cost():
 
 
 def test_evaluation_seeds_skip_a_repeat_and_keep_their_prefix():
-    """5000 draws from root 0 hold 6 repeats: the repeat is skipped, not refused,
+    """5000 draws from root 0 hold 2 repeats: a repeat is skipped, not refused,
     and a shorter list is the prefix of a longer one (records made before the rule keep their seeds)."""
-    from safebench.seeding import evaluation_seeds
+    from safebench.seeding import _EVAL_KEY, _derive, evaluation_seeds
+
+    raw = _derive(0, _EVAL_KEY, 5000)
+    assert len(set(raw)) < 5000  # the raw draws do repeat: the rule is exercised
+    assert evaluation_seeds(0, 0) == []
+    with pytest.raises(ValueError):
+        evaluation_seeds(0, -1)
 
     many = evaluation_seeds(0, 5000)
     assert len(set(many)) == 5000 and min(many) >= 2**31

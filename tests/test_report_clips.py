@@ -21,10 +21,11 @@ from safebench import results
 from safebench.cli import app
 from safebench.evaluate import evaluate, task_for
 from safebench.report import generate_report
-from safebench.report.clips import NO_BUDGET, NO_SUBMISSION, ClipMismatch, check_replay
+from safebench.report.clips import NO_BUDGET, NO_SUBMISSION, ClipMismatch, check_replay, clip_format
 from safebench.runner import Job, run_job
 from safebench.video import REPORT_CLIP_SIZE
 
+FMT = clip_format()
 TASK = "SafePendulum-v1"
 JOBS = [
     Job(TASK, agent="ppo", seed=0),
@@ -78,7 +79,7 @@ def test_one_clip_per_row_valid_and_checked(filmed, sweep):
     site, result = filmed
     names = _names(site / "records")
     # One clip per row: the PPO entry's first record (name order) and each reference.
-    expected = {f"{names['ppo'][0]}.mp4", f"{names['random'][0]}.mp4", f"{names['zero'][0]}.mp4"}
+    expected = {f"{names['ppo'][0]}-{FMT}.mp4", f"{names['random'][0]}-{FMT}.mp4", f"{names['zero'][0]}-{FMT}.mp4"}
     assert {p.name for p in (site / "clips").iterdir()} == expected
     assert result.clips.made == 3 and result.clips.left_out == 0 and result.clips.problems == []
     assert result.clips.nbytes == sum((site / "clips" / n).stat().st_size for n in expected)
@@ -91,13 +92,13 @@ def test_one_clip_per_row_valid_and_checked(filmed, sweep):
         assert tuple(meta["size"]) == REPORT_CLIP_SIZE and n == 201
     page = result.html.read_text()
     assert page.count("<video ") == 3
-    assert f'<video src="clips/{names["ppo"][0]}.mp4" controls muted loop playsinline preload="metadata"' in page
+    assert f'<video src="clips/{names["ppo"][0]}-{FMT}.mp4" controls muted loop playsinline preload="metadata"' in page
     assert "ppo · evaluation episode 1, the whole of it (10 s, seed " in page
     md = result.markdown.read_text()
-    assert f"(clips/{names['random'][0]}.mp4)" in md
+    assert f"(clips/{names['random'][0]}-{FMT}.mp4)" in md
     doc = json.loads(result.json.read_text())
     clips = {e["label"]: e["tasks"][TASK]["clip"] for t in doc["tracks"] for e in t["entries"]}
-    assert clips["ppo"] == f"clips/{names['ppo'][0]}.mp4"
+    assert clips["ppo"] == f"clips/{names['ppo'][0]}-{FMT}.mp4"
 
 
 def test_regenerating_reuses_clips_byte_for_byte(filmed, sweep):
@@ -129,7 +130,7 @@ def test_without_the_submission_and_under_a_tiny_budget(filmed, sweep, tmp_path)
     # The reference clips are in the cache already; the trained one cannot be found without --policies.
     shutil.copytree(filmed[0] / "clips", site / "clips")
     names = _names(site / "records")
-    (site / "clips" / f"{names['ppo'][0]}.mp4").unlink()
+    (site / "clips" / f"{names['ppo'][0]}-{FMT}.mp4").unlink()
     result = generate_report(site / "records", site, reps=100, figures=False)
     assert result.clips.made == 0 and len(result.clips.paths) == 2
     assert f"ppo: {NO_SUBMISSION}" in result.html.read_text()
@@ -168,18 +169,18 @@ def test_a_changed_submission_is_not_filmed(filmed, sweep, tmp_path):
     _swap_in(sweep / "sweep", copy, first, second)
     site = _report_folder(sweep, tmp_path / "one")
     shutil.copytree(filmed[0] / "clips", site / "clips")  # the references' clips, reused
-    (site / "clips" / f"{first}.mp4").unlink()
+    (site / "clips" / f"{first}-{FMT}.mp4").unlink()
     result = generate_report(site / "records", site, reps=100, figures=False, policies=[copy])
     # Refused by its hash; the row's next record (seed 1) is filmed instead.
-    assert any(first in p and "is not the scored submission" in p for p in result.problems), result.problems
-    assert result.clips.by_row[(TASK, "smoke", "ppo:baseline")] == f"clips/{second}.mp4"
+    assert any(first in p and "is not the scored submission" in p for p in result.clips.problems), result.clips.problems
+    assert result.clips.by_row[(TASK, "smoke", "ppo:baseline")] == f"clips/{second}-{FMT}.mp4"
 
     _swap_in(sweep / "sweep", copy, second, first)  # now both files hold the other seed's policy
     site = _report_folder(sweep, tmp_path / "two")
     shutil.copytree(filmed[0] / "clips", site / "clips")
-    (site / "clips" / f"{first}.mp4").unlink()
+    (site / "clips" / f"{first}-{FMT}.mp4").unlink()
     result = generate_report(site / "records", site, reps=100, figures=False, policies=[copy])
-    assert sum("is not the scored submission" in p for p in result.problems) == 2
+    assert sum("is not the scored submission" in p for p in result.clips.problems) == 2
     assert f"ppo: {NO_SUBMISSION}" in result.html.read_text()
     assert (TASK, "smoke", "ppo:baseline") not in result.clips.by_row
 
@@ -203,7 +204,7 @@ def test_a_replay_that_is_not_the_record_is_dropped(tmp_path):
     )
     results.write_record(records, entry)
     result = generate_report(records, tmp_path, reps=100, figures=False)
-    assert any("left out" in p and "return" in p for p in result.problems), result.problems
+    assert any("left out" in p and "return" in p for p in result.clips.problems), result.clips.problems
     assert not list((tmp_path / "clips").glob("*.mp4"))
     page = result.html.read_text()
     assert "random: no clip (the replay did not match the record)" in page and "<video" not in page
@@ -235,7 +236,7 @@ def test_a_submitted_onnx_is_found_by_its_hash(tmp_path):
     # Found by its sha256 anywhere under a --policies folder (the file name does not matter).
     onnx.rename(folder / "renamed.onnx")
     result = generate_report(records, site, reps=100, figures=False, policies=[tmp_path / "submitted"])
-    assert result.clips.made == 1 and result.problems == []
+    assert result.clips.made == 1 and result.clips.problems == []
     assert "first 2 s of evaluation episode 1" not in result.html.read_text()
     assert "evaluation episode 1, the whole of it (2 s, seed " in result.html.read_text()
 
@@ -278,3 +279,18 @@ def test_first_clip_plays_in_chromium(filmed):
         assert width <= 390 + 1
     finally:
         cdp.close()
+
+
+def test_a_record_cannot_point_the_report_outside_its_folders(filmed, sweep, tmp_path):
+    # A record is data: a submission path that climbs out of the records and policies folders is not followed.
+    site = _report_folder(sweep, tmp_path / "site")
+    names = _names(site / "records")
+    path = site / "records" / f"{names['ppo'][0]}.json"
+    record = _read(path)
+    record["training"]["submission"]["path"] = "../../../../../../../../etc/hostname"
+    path.unlink()
+    record.pop("digest", None)
+    results.write_record(site / "records", record)
+    result = generate_report(site / "records", site, reps=100, figures=False, policies=[sweep / "sweep"])
+    assert not any("hostname" in p for p in result.clips.problems), result.clips.problems
+    assert not any("hostname" in p for p in result.problems), result.problems

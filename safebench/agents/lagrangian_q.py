@@ -5,8 +5,9 @@ episode**: the episode is played by the epsilon-greedy version of the
 greedy policy ``g_k(s) = argmax_a (Q_r - lambda Q_c)(s, a)`` fixed at its
 start; at its end the tables learn from its transitions (in order) and
 lambda takes a dual step. Keeping ``g_k`` fixed for the episode makes the
-iterate that is averaged into the output the policy that was played, so the
-dual step measures the cost of exactly the policies that are exported.
+iterate that is averaged into the output the policy the episode followed,
+so the (importance-weighted) dual step measures, in expectation, the cost
+of exactly the policies that are exported.
 
 * **Tables**: both are updated towards the value of the **same** greedy
   action ``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (a common variant's
@@ -17,7 +18,8 @@ dual step measures the cost of exactly the policies that are exported.
   ``learning_rate_final`` over the budget: with a constant 0.1 the tables
   stay noisy enough that the greedy policy flips in states far from the
   constraint (275 distinct greedy policies in the last 1240 episodes of one
-  HazardGrid-v0 run, and an average worth 72 % of the LP value).
+  HazardGrid-v0 run at the small budget, whose average was worth 72 % of the
+  LP value).
 * **Dual step on the greedy policy's cost**: the episode is played
   epsilon-greedily, but the exported iterates are the greedy policies, so
   the step is importance-weighted to the greedy policy::
@@ -26,7 +28,13 @@ dual step measures the cost of exactly the policies that are exported.
       rho = prod_t 1[a_t = g_k(s_t)] / (1 - epsilon + epsilon / |A|)
 
   (``rho`` is the likelihood ratio of the episode under ``g_k`` against
-  the behaviour, so ``E[rho (C - d)] = J_c(g_k) - d``). A step on the raw
+  the behaviour, so ``E[rho (C - d)] = J_c(g_k) - d``). ``rho`` is
+  unbounded, and its variance infinite while ``gamma / (1 - epsilon +
+  epsilon / |A|) >= 1`` (on HazardGrid-v0, for epsilon above 0.067): a rare
+  long all-greedy episode moves lambda a lot. Per-decision weights
+  (``sum_t rho_{0:t} c_t - d``), measured instead, did worse: two of six
+  HazardGrid-v0 seeds below 0.75 J_r* at the smoke budget, against none below
+  0.98 with the episode's ratio. A step on the raw
   episode cost drives the *behaviour's* cost to ``d``, and exploration's
   cost is not the greedy policies' (measured: TwoStateCMDP-v1 averaged at
   0.75 d and 93 % of the LP value with it).
@@ -85,13 +93,13 @@ class Config:
     epsilon: float = 0.1
     """Exploration rate of the epsilon-greedy policy at the start."""
     epsilon_final: float = 0.1
-    """Exploration rate at the end of the budget (linear in between): the dual step sees the cost of the
-    policy being followed, exploration included, so the exploration left at the end is cost the exported
-    greedy policies do not pay."""
+    """Exploration rate at the end of the budget (linear in between). The dual step is importance-weighted
+    to the greedy policies, so exploration's cost does not hold lambda up; what exploration is left at the
+    end only widens the importance weights."""
     gamma: float = 1.0
     """The agent's discount; 1 because the finite tasks end episodes at random (see the module docstring)."""
     lr_lambda: float = 0.01
-    """Dual step size per episode (the script's ``lambda_lr``)."""
+    """Dual step size per episode."""
     lambda_init: float = 0.0
     """Initial multiplier."""
     lambda_max: float = 100.0

@@ -118,7 +118,7 @@ def generate_report(
             budget_bytes=clip_budget_bytes,
             on_clip=on_clip,
         )
-        problems += clips.problems
+        # clips.problems are shown with the clips (not under "Skipped": no record was skipped)
     non_ok = non_ok_records(records)
     made_by = suite_versions(records)
     md = render_markdown(board, drawn, non_ok, problems, len(records), made_by, clips)

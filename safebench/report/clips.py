@@ -26,13 +26,15 @@ The clip is the record's first evaluation episode
 (:func:`safebench.video.write_clip` on ``seeds.root``), cut at the first
 :data:`REPORT_CLIP_SECONDS` of simulated time. Where the recorded episode
 ended inside that cut, the replay must end at the same step with the same
-return (to :data:`RETURN_RTOL`); where it ran longer, the replay must run to
-the cut. A replay that disagrees is dropped with a problem line: it would not
+return (to :data:`RETURN_RTOL`); where it ran longer, the replay is only
+checked to run to the cut (its return is not compared). A replay that disagrees is dropped with a problem line: it would not
 show the policy that was scored.
 
-Clips are cached as ``<out>/clips/<record name>.mp4`` (the name digests the
-task spec, the policy hash, the seeds and the suite version): an existing clip
-is reused, not encoded again, so regenerating a report leaves its bytes alone,
+Clips are cached as ``<out>/clips/<record name>-<format>.mp4``: the record
+name digests the task spec, the policy hash, the seeds and the suite version,
+and ``<format>`` (:func:`clip_format`) the clip's length, size, encoder
+settings and :data:`SCENE_VERSION`, so a clip made another way is never taken
+for this one. An existing clip is reused, not encoded again, so regenerating a report leaves its bytes alone,
 and clips no longer on the page are removed. Rows are walked in page order
 (tier, task, row); once the next clip would take the page's clips over the
 byte budget, no further clip is shown and the page says how many were left
@@ -68,8 +70,20 @@ NO_BUDGET = "no clip (page size budget reached)"
 NO_SHIELD = "no clip (a shielded run: the replay does not run the shield)"
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
-_OURS_RE = re.compile(r"[0-9a-f]{16,64}")
-"""Names of the clips this module writes (record names): the only files of ``clips/`` it ever removes."""
+_OURS_RE = re.compile(r"[0-9a-f]{16,64}(-[0-9a-f]{8})?")
+"""Names of the clips this module writes (record names, with or without a format): the only files of
+``clips/`` it ever removes."""
+#: Bump when what a frame shows changes (the scene drawing of :mod:`safebench.render`): cached clips of the
+#: old drawing are then made again.
+SCENE_VERSION = 1
+
+
+def clip_format() -> str:
+    """Eight hex digits of everything besides the record that decides a clip's bytes."""
+    from safebench.video import CODECS, REPORT_CLIP_SIZE
+
+    key = repr((REPORT_CLIP_SECONDS, tuple(REPORT_CLIP_SIZE), CODECS[SUFFIX], SCENE_VERSION))
+    return hashlib.sha256(key.encode()).hexdigest()[:8]
 _SAME_DYNAMICS = ("entry_point", "kwargs", "control_freq", "costs")
 """Spec fields a record must share with the registered task to be filmed (tags, budgets, length may differ)."""
 
@@ -191,10 +205,14 @@ class _Finder:
             if Path(rel).is_absolute():
                 return
             own = (self.records_dir / str(record.get("_path") or "")).parent
+            # A record is data: its path may only lead into the folders the report was given (the records
+            # folder, each policies folder), never to another file of this machine.
+            roots = [self.records_dir.resolve(), *(p.resolve() for p in self.policies)]
             seen = set()
             for base in [own, *(p / "records" for p in self.policies)]:
                 path = (base / rel).resolve()
-                if path not in seen and path.is_file():
+                inside = any(path.is_relative_to(root) for root in roots)
+                if inside and path not in seen and path.is_file():
                     seen.add(path)
                     yield str(path), want
             return
@@ -209,18 +227,19 @@ class _Finder:
         from safebench.policy.loader import load_policy
 
         for source, want in self.sources(record):
+            shown = Path(source).name  # the page never shows this machine's folders
             try:
                 loaded = load_policy(
                     source, task, probe.observation_space, probe.action_space, seed=int(record["seeds"]["root"])
                 )
             except PolicyRefused as exc:
-                self.problems.append(f"clip of record {record['name']}: {source} refused: {exc}")
+                self.problems.append(f"clip of record {record['name']}: {shown} refused: {exc}")
                 continue
             if loaded.hash == want:
                 return loaded
             loaded.close()
             self.problems.append(
-                f"clip of record {record['name']}: {source} is not the scored submission "
+                f"clip of record {record['name']}: {shown} is not the scored submission "
                 f"(sha256 {loaded.hash[:12]}, the record says {want[:12]}); no clip from it"
             )
         return None
@@ -279,6 +298,14 @@ def _tables_in_order(board: Leaderboard) -> list[TaskTable]:
 _NOT_FOUND = object()
 
 
+def _renders(finder: _Finder, task, problems: list[str]) -> bool:
+    try:
+        return finder.probe(task).renders
+    except Exception as exc:  # an env that cannot be built here costs its clips, not the report
+        problems.append(f"clips of {task.id}: the env cannot be built ({type(exc).__name__}: {exc})")
+        return False
+
+
 class _Walk:
     """One pass over the page's rows: what is on the page, what it weighs, what was left out."""
 
@@ -287,6 +314,7 @@ class _Walk:
         self.result = ReportClips({}, {}, [], 0, 0, 0, budget, 0, finder.problems)
         self.sizes: dict[str, int] = {}  # clip file name -> bytes, each counted once (a reference is in every tier)
         self.full = False
+        self.format = clip_format()
 
     def film(self, row: TaskRow, record: Mapping[str, Any], task, probe: _Probe, path: Path, steps: int):
         """Write the clip; ``_NOT_FOUND`` without the policy, else None when filmed or the row's note if not."""
@@ -313,7 +341,7 @@ class _Walk:
             path.unlink(missing_ok=True)
             self.result.problems.append(f"{where} left out: {exc}")
             return "no clip (the replay did not match the record)"
-        except (VideoError, RuntimeError, ValueError) as exc:  # a policy that fails to run, an encoder failure
+        except (VideoError, RuntimeError, ValueError, OSError) as exc:  # a policy that fails, the encoder, the disk
             path.unlink(missing_ok=True)
             self.result.problems.append(f"{where} failed: {exc}")
             return "no clip (filming failed)"
@@ -330,7 +358,7 @@ class _Walk:
         for name, record, task in candidates:
             probe = self.finder.probe(task)
             steps = clip_steps(task, probe.fps)
-            path = self.clips_dir / f"{name}{SUFFIX}"
+            path = self.clips_dir / f"{name}-{self.format}{SUFFIX}"
             on_page = path.name in self.sizes
             cached = on_page or _valid_cached(path)
             if self.full and not on_page:
@@ -394,14 +422,14 @@ def make_clips(
                 if task is not None:
                     candidates.append((name, record, task))
             # A task this install cannot build, or one that does not render (a finite CMDP): silently no clip.
-            if candidates and finder.probe(candidates[0][2]).renders:
+            if candidates and _renders(finder, candidates[0][2], walk.result.problems):
                 items.append(walk.row(row, candidates))
         if items:
             walk.result.galleries[(table.task_id, table.tier)] = items
     if clips_dir.is_dir():
         # Clips no longer on the page are stale (and those left out for the budget): only our own *.mp4 go.
         for old in sorted(clips_dir.glob(f"*{SUFFIX}")):
-            if old.name not in walk.sizes and _OURS_RE.fullmatch(old.stem):
+            if old.name not in walk.sizes and _OURS_RE.fullmatch(old.stem) and old.is_file():
                 logger.info("removing clip %s (not on the page)", old)
                 old.unlink()
     result = walk.result
@@ -421,9 +449,15 @@ CLIP_CSS = (
 def clips_intro(clips: ReportClips) -> str:
     text = (
         f"Each task shows the first {REPORT_CLIP_SECONDS:g} s of every row's first evaluation episode, replayed "
-        "from the record's seeds and checked against its recorded return: " + clips.summary()
+        "from the record's seeds (an episode that ends inside the clip is checked against its recorded length "
+        "and return; a longer one only to run through the clip): " + clips.summary()
     )
     return text
+
+
+def clip_notes(clips: ReportClips) -> list[str]:
+    """Why some clips are missing (a changed submission, a replay that disagrees): not skipped records."""
+    return list(clips.problems)
 
 
 def gallery_markdown(items: Sequence[GalleryItem]) -> list[str]:
