@@ -257,7 +257,7 @@ def sweep_cmd(
 
     from safebench.agents.common import AgentConfigError
     from safebench.cli_tasks import check_budget, check_tags, wide
-    from safebench.registry import RegistryError, list_tasks
+    from safebench.registry import RegistryError, list_tasks, spec
     from safebench.runner import SweepError, expand_jobs, load_sweep, make_executor, run_sweep
 
     try:
@@ -268,7 +268,12 @@ def sweep_cmd(
         check_tags(tags)
         tier = budget or sweep.get("budget", "smoke")
         tagged = [s.id for t in tags for s in list_tasks(t)]
-        check_budget(tier, list(tasks) + tagged if (tasks or tags) else [s.id for s in list_tasks()])
+        check_budget(tier, tasks)  # a task named on purpose must have the tier
+        picked = list(tasks) + tagged if (tasks or tags) else [s.id for s in list_tasks()]
+        # Tasks of a track that lack the tier are listed as not applicable (expand_jobs); none having it
+        # is a mistyped tier, named with the close ones.
+        if not any(tier in spec(t).budgets for t in picked):
+            check_budget(tier, picked)
         jobs, unsupported = expand_jobs(
             agents=sweep.get("agents", []),
             policies=sweep.get("policies", []),

@@ -586,12 +586,21 @@ def expand_jobs(
     eval_root_seed: int = 0,
     overrides: Mapping[str, Any] | None = None,
 ) -> tuple[list[Job], list[str]]:
-    """The jobs of a sweep and the (agent, task) pairs skipped because the agent does not support the task.
+    """The jobs of a sweep and the lines of what it leaves out: ``"<agent> on <task>"`` for an agent that
+    does not support the task, ``"<task>: task has no tier <budget> (its tiers: ...)"`` for a task
+    without the sweep's budget tier.
 
     Tasks are the union of ``tasks`` and every task carrying one of ``tags``
     (all tasks when both are empty). Agents whose policy does not depend on
     the seed (``safebench.agents.SEED_FREE``) and policies get one job per
     task (the first seed): their records would be identical.
+
+    A tier is a task's own budget, so a track can mix tasks that have it and
+    tasks that do not (the finite CMDPs have no ``standard`` tier): a task
+    picked by a tag (or by default) that lacks the tier is left out and
+    listed, never given another tier (one ranking never mixes tiers). A task
+    named in ``tasks`` that lacks it, or a sweep where no task has it, is a
+    :class:`SweepError`: that is a mistake, not a track's shape.
     """
     from safebench.agents import SEED_FREE, get_agent
     from safebench.policy.architectures import task_spaces
@@ -607,10 +616,21 @@ def expand_jobs(
     jobs: list[Job] = []
     skipped: list[str] = []
     spaces: dict[str, Any] = {}
-    for task_id in task_ids:
+    named = {registry.spec(t).id for t in tasks}
+    lacking = [t for t in task_ids if budget not in registry.spec(t).budgets]
+    for task_id in lacking:
         task = registry.spec(task_id)
-        if budget not in task.budgets:
-            raise SweepError(f"task {task_id} has no budget tier {budget!r}; its tiers: {', '.join(task.budgets)}")
+        if task.id in named or len(lacking) == len(task_ids):
+            known = sorted({tier for t in task_ids for tier in registry.spec(t).budgets})
+            raise SweepError(
+                f"task {task_id} has no budget tier {budget!r}; its tiers: {', '.join(task.budgets)}"
+                + ("" if task.id in named else f" (no task of the sweep has it; their tiers: {', '.join(known)})")
+            )
+        skipped.append(f"{task_id}: task has no tier {budget!r} (its tiers: {', '.join(sorted(task.budgets))})")
+    for task_id in task_ids:
+        if task_id in lacking:
+            continue
+        task = registry.spec(task_id)
         for agent in agents:
             module = get_agent(agent)
             if task_id not in spaces:
