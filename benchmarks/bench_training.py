@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import tempfile
 import time
 
@@ -44,11 +45,16 @@ def env_only(task_id: str, seconds: float) -> float:
     env = safebench.make(task_id)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
-    low, high = env.action_space.low, env.action_space.high
+    space = env.action_space
+    if hasattr(space, "low"):
+        low, high = space.low, space.high
+        sample = lambda: rng.uniform(low, high).astype(np.float32)  # noqa: E731
+    else:  # a finite CMDP's Discrete actions
+        sample = lambda: int(rng.integers(space.n))  # noqa: E731
     n, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         for _ in range(100):
-            _, _, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
+            _, _, term, trunc, _ = env.step(sample())
             if term or trunc:
                 env.reset()
         n += 100
@@ -113,8 +119,9 @@ def baseline_rate(task_id: str, agent: str, steps: int) -> float:
     return (int(last["steps"]) - int(first["steps"])) / (float(last["wall_time_s"]) - float(first["wall_time_s"]))
 
 
-def measure_rates(task_ids, agents, steps: int, env_seconds: float) -> dict:
-    """{task: {"env_only": steps/s, agent: steps/s, ...}} for the agents that support the task."""
+def measure_rates(task_ids, agents, steps: int, env_seconds: float, json_path: str | None = None) -> dict:
+    """{task: {"env_only": steps/s, agent: steps/s, ..., "load": 1-min load average after}} for the agents
+    that support the task; written to ``json_path`` after each task (a long run keeps what it measured)."""
     from safebench import registry
     from safebench.agents import get_agent
     from safebench.policy.architectures import task_spaces
@@ -127,7 +134,12 @@ def measure_rates(task_ids, agents, steps: int, env_seconds: float) -> dict:
             if get_agent(agent).supports(task, *task_spaces(task)):
                 row[agent] = baseline_rate(task_id, agent, steps)
         rates[task_id] = row
-        print(f"{task_id:24s} " + "  ".join(f"{k} {v:7.0f}/s" for k, v in row.items()), flush=True)
+        print(f"{task_id:24s} " + "  ".join(f"{k} {v:7.0f}/s" for k, v in row.items()), end="", flush=True)
+        row["load"] = os.getloadavg()[0]  # the machine may be shared: say under what load it was measured
+        print(f"  (load {row['load']:.1f})", flush=True)
+        if json_path:
+            with open(json_path, "w") as fh:
+                json.dump(rates, fh, indent=2)
     return rates
 
 
@@ -192,10 +204,14 @@ def print_plan(rates: dict, agents: list[str]) -> None:
         print(f"| {task_id} | {r['env_only']:,.0f} | " + " | ".join(cells) + f" | {eval_s:.1f} |")
     for tier, seeds in (("standard", [0, 1, 2]), ("full", [0, 1, 2, 3, 4])):
         rows, skipped = plan(rates, tier, seeds)
-        print(f"\n`{tier}` tier, seeds {seeds}:\n\n| task | steps/job | jobs (trained) | core-hours |\n|---|---|---|---|")
+        print(
+            f"\n`{tier}` tier, seeds {seeds}:\n\n| task | steps/job | jobs (trained) | core-hours |\n|---|---|---|---|"
+        )
         for row in rows:
             mark = " (wall clock stops some runs)" if row["capped"] else ""
-            print(f"| {row['task']} | {row['steps']:,} | {row['jobs']} ({row['trained']}) | {row['core_h']:.1f}{mark} |")
+            print(
+                f"| {row['task']} | {row['steps']:,} | {row['jobs']} ({row['trained']}) | {row['core_h']:.1f}{mark} |"
+            )
         total = sum(r["core_h"] for r in rows)
         n, t = sum(r["jobs"] for r in rows), sum(r["trained"] for r in rows)
         print(f"| **total** | | **{n} ({t})** | **{total:.0f}** |")
@@ -223,10 +239,7 @@ def main() -> None:
             from safebench import registry
 
             tasks = args.tasks or [s.id for s in registry.list_tasks("benchmark")]
-            rates = measure_rates(tasks, args.agents, args.steps, args.env_seconds)
-            if args.json:
-                with open(args.json, "w") as fh:
-                    json.dump(rates, fh, indent=2)
+            rates = measure_rates(tasks, args.agents, args.steps, args.env_seconds, args.json)
         print_plan(rates, args.agents)
         return
     args.tasks = args.tasks or ["SafePendulum-v0", "AntRun-v0", "PandaReach-Level1-v0"]

@@ -299,7 +299,13 @@ def _run(job: Job, job_id: str, out: Path) -> dict[str, Any]:
     result = module.train(job.task_id, budget, job.seed, run_dir, config, job.budget)
     if result.steps_used > budget.steps:  # the agents check this themselves; a broken one must not slip through
         raise RuntimeError(f"agent {job.agent} used {result.steps_used} steps, budget {budget.steps}")
-    common.write_json(run_dir / "train_result.json", result.to_dict())
+    # Paths relative to the run folder: a Ray worker trains in a temp folder that is gone once its files
+    # are placed here, so an absolute path would name a folder that never existed on this machine.
+    summary = result.to_dict()
+    for key in ("checkpoint", "csv"):
+        if summary.get(key):
+            summary[key] = os.path.relpath(summary[key], run_dir)
+    common.write_json(run_dir / "train_result.json", summary)
     if result.policy_source is not None:
         source = result.policy_source
     else:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -182,22 +183,25 @@ def test_sweep_killed_part_way_resumes_with_every_record_once(tmp_path):
     assert len(_records(out)) == len(jobs)
 
 
-def _comparable(rec: dict) -> tuple:
-    t = rec["training"] or {"agent": None, "train_seed": None, "steps_used": None}
-    return (
-        rec["name"],
-        rec["task"]["id"],
-        t["agent"],
-        t["train_seed"],
-        t["steps_used"],
-        json.dumps(rec["metrics"], sort_keys=True),
-    )
+#: The record fields that are legitimately per run: the clock, and the digest that covers them.
+PER_RUN = {".digest", ".provenance.created_utc", ".wall_time_s", ".training.wall_time_s"}
+
+
+def _flat(d, prefix=""):
+    """{".a.b[0].c": leaf} of a JSON document."""
+    if isinstance(d, dict):
+        return {k: v for key, val in d.items() for k, v in _flat(val, f"{prefix}.{key}").items()}
+    if isinstance(d, list):
+        return {k: v for i, val in enumerate(d) for k, v in _flat(val, f"{prefix}[{i}]").items()}
+    return {prefix: d}
 
 
 @pytest.mark.slow
 def test_ray_executor_gives_the_same_records_as_local(tmp_path):
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'safebench[ray]')")
     jobs = [
+        # a PPO-family job that trains for ten iterations (network, optimiser and multiplier all move)
+        Job("SafePendulum-v1", agent="ppo_lagrangian", seed=0, budget="small"),
         Job("TwoStateCMDP-v0", agent="lagrangian_q", seed=1),
         Job("SafePendulum-v0", agent="scripted"),
         Job("SafePendulum-v0", policy="zero"),  # a policy job: scored in the driver, never in a Ray worker
@@ -211,9 +215,29 @@ def test_ray_executor_gives_the_same_records_as_local(tmp_path):
     remote = run_sweep(jobs, tmp_path / "ray", RayExecutor(num_cpus=2))
     assert not ray.is_initialized()
     assert all(r.status == "ok" for r in remote), [r.error for r in remote]
-    a = sorted(_comparable(r) for r in _records(tmp_path / "local"))
-    b = sorted(_comparable(r) for r in _records(tmp_path / "ray"))
-    assert a == b and len(a) == 3
+    a = {r["name"]: _flat(r) for r in _records(tmp_path / "local")}
+    b = {r["name"]: _flat(r) for r in _records(tmp_path / "ray")}
+    assert sorted(a) == sorted(b) and len(a) == 4
+    for name in a:  # every field the same (episode returns and costs, λ, config, hashes) but the clock's
+        differ = {k for k in a[name].keys() | b[name].keys() if a[name].get(k) != b[name].get(k)}
+        assert differ <= PER_RUN, (name, sorted(differ - PER_RUN))
+    # the trained files are byte for byte the same, the curves the same but for their clock columns
+    (job_id,) = [r.job_id for r in local if r.job.agent == "ppo_lagrangian"]
+    for rel in ("checkpoint/policy.safetensors", "submission/policy.safetensors", "submission/policy.json"):
+        assert (tmp_path / "local" / "runs" / job_id / rel).read_bytes() == (
+            tmp_path / "ray" / "runs" / job_id / rel
+        ).read_bytes()
+    curves = [
+        [
+            {k: v for k, v in row.items() if k not in ("wall_time_s", "steps_per_s")}
+            for row in csv.DictReader(path.read_text().splitlines())
+        ]
+        for path in (tmp_path / side / "records" / "curves" / f"{job_id}.csv" for side in ("local", "ray"))
+    ]
+    assert curves[0] == curves[1] and len(curves[0]) == 10
+    # the run summary names its files relative to the run folder, not the worker's temp folder
+    summary = json.loads((tmp_path / "ray" / "runs" / job_id / "train_result.json").read_text())
+    assert (tmp_path / "ray" / "runs" / job_id / summary["checkpoint"]).is_file()
     # the training CSV came back from the worker to the path the record names
     for rec in _records(tmp_path / "ray"):
         if rec["training"] and rec["training"]["csv"]:
