@@ -180,6 +180,9 @@ def plan(rates: dict, tier: str, seeds: list[int]) -> tuple[list[dict], list[str
         eval_s = task.eval_episodes * task.max_episode_steps / r["env_only"]
         train_s, capped = 0.0, False
         trained = [j for j in mine if j.agent in RATE_OF]
+        missing = sorted({RATE_OF[j.agent] for j in trained} - set(r))
+        if missing:
+            raise SystemExit(f"{task_id}: no measured rate for {', '.join(missing)}: measure it with --plan --agents")
         for job in trained:
             t = budget.steps / r[RATE_OF[job.agent]]
             capped |= t > budget.wall_clock_s

@@ -256,7 +256,7 @@ def sweep_cmd(
     from rich.live import Live
 
     from safebench.agents.common import AgentConfigError
-    from safebench.cli_tasks import check_budget, check_tags, wide
+    from safebench.cli_tasks import check_budget, check_tags, did_you_mean, wide
     from safebench.registry import RegistryError, list_tasks, spec
     from safebench.runner import SweepError, expand_jobs, load_sweep, make_executor, run_sweep
 
@@ -268,12 +268,13 @@ def sweep_cmd(
         check_tags(tags)
         tier = budget or sweep.get("budget", "smoke")
         tagged = [s.id for t in tags for s in list_tasks(t)]
-        check_budget(tier, tasks)  # a task named on purpose must have the tier
         picked = list(tasks) + tagged if (tasks or tags) else [s.id for s in list_tasks()]
         # Tasks of a track that lack the tier are listed as not applicable (expand_jobs); none having it
         # is a mistyped tier, named with the close ones.
         if not any(tier in spec(t).budgets for t in picked):
-            check_budget(tier, picked)
+            tiers = {b for t in picked for b in spec(t).budgets}
+            _fail(f"no task of the sweep has budget tier {tier!r}.{did_you_mean(tier, tiers)}")
+        check_budget(tier, tasks)  # a task named on purpose must have the tier
         jobs, unsupported = expand_jobs(
             agents=sweep.get("agents", []),
             policies=sweep.get("policies", []),

@@ -302,9 +302,10 @@ def _run(job: Job, job_id: str, out: Path) -> dict[str, Any]:
     # Paths relative to the run folder: a Ray worker trains in a temp folder that is gone once its files
     # are placed here, so an absolute path would name a folder that never existed on this machine.
     summary = result.to_dict()
-    for key in ("checkpoint", "csv"):
-        if summary.get(key):
-            summary[key] = os.path.relpath(summary[key], run_dir)
+    for key in ("checkpoint", "csv", "policy_source"):
+        value = summary.get(key)
+        if value and os.path.isabs(str(value)):  # a built-in name (``random``) is not a path
+            summary[key] = os.path.relpath(value, run_dir)
     common.write_json(run_dir / "train_result.json", summary)
     if result.policy_source is not None:
         source = result.policy_source

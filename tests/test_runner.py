@@ -95,6 +95,10 @@ def test_the_standard_sweep_file_lists_its_left_out_tasks(tmp_path):
     assert "not applicable: HazardGrid-v0: task has no tier 'standard'" in " ".join(res.output.split())
     res = CliRunner().invoke(app, ["sweep", str(sweep), "--budget", "standrd", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "Did you mean standard?" in res.output, res.output
+    # the suggestion comes from every picked task's tiers, whichever task comes first
+    mixed = ["--task", "HazardGrid-v0", "--task", "AntRun-v1", "--budget", "standrd", "--out", str(tmp_path / "o")]
+    res = CliRunner().invoke(app, ["sweep", str(sweep), *mixed])
+    assert res.exit_code == 2 and "Did you mean standard?" in res.output, res.output
 
 
 def test_job_id_depends_on_hyper_parameters_seed_and_tier():
@@ -197,7 +201,7 @@ def _flat(d, prefix=""):
 
 
 @pytest.mark.slow
-def test_ray_executor_gives_the_same_records_as_local(tmp_path):
+def test_ray_executor_gives_the_same_records_as_local(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'safebench[ray]')")
     jobs = [
         # a PPO-family job that trains for ten iterations (network, optimiser and multiplier all move)
@@ -211,10 +215,13 @@ def test_ray_executor_gives_the_same_records_as_local(tmp_path):
     assert all(r.status == "ok" for r in local), [r.error for r in local]
     from safebench.runner import RayExecutor
 
-    os.environ.pop("RAY_ADDRESS", None)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
     remote = run_sweep(jobs, tmp_path / "ray", RayExecutor(num_cpus=2))
     assert not ray.is_initialized()
     assert all(r.status == "ok" for r in remote), [r.error for r in remote]
+    for side in ("local", "ray"):  # a run cut by the wall clock on a loaded machine is not a Ray difference
+        stops = {r["training"]["stopped_by"] for r in _records(tmp_path / side) if r.get("training")}
+        assert stops == {"steps"}, f"{side}: a job stopped by {stops - {'steps'}}, not its step budget"
     a = {r["name"]: _flat(r) for r in _records(tmp_path / "local")}
     b = {r["name"]: _flat(r) for r in _records(tmp_path / "ray")}
     assert sorted(a) == sorted(b) and len(a) == 4
@@ -238,6 +245,10 @@ def test_ray_executor_gives_the_same_records_as_local(tmp_path):
     # the run summary names its files relative to the run folder, not the worker's temp folder
     summary = json.loads((tmp_path / "ray" / "runs" / job_id / "train_result.json").read_text())
     assert (tmp_path / "ray" / "runs" / job_id / summary["checkpoint"]).is_file()
+    (q_id,) = [r.job_id for r in local if r.job.agent == "lagrangian_q"]
+    summary = json.loads((tmp_path / "ray" / "runs" / q_id / "train_result.json").read_text())
+    assert not Path(summary["policy_source"]).is_absolute()
+    assert (tmp_path / "ray" / "runs" / q_id / summary["policy_source"]).is_file()
     # the training CSV came back from the worker to the path the record names
     for rec in _records(tmp_path / "ray"):
         if rec["training"] and rec["training"]["csv"]:
