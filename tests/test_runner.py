@@ -221,7 +221,8 @@ def test_ray_executor_gives_the_same_records_as_local(tmp_path, monkeypatch):
     assert all(r.status == "ok" for r in remote), [r.error for r in remote]
     for side in ("local", "ray"):  # a run cut by the wall clock on a loaded machine is not a Ray difference
         stops = {r["training"]["stopped_by"] for r in _records(tmp_path / side) if r.get("training")}
-        assert stops == {"steps"}, f"{side}: a job stopped by {stops - {'steps'}}, not its step budget"
+        cut = stops - {"steps", "no_training"}  # a reference trains nothing
+        assert not cut, f"{side}: a job stopped by {cut}, not its step budget"
     a = {r["name"]: _flat(r) for r in _records(tmp_path / "local")}
     b = {r["name"]: _flat(r) for r in _records(tmp_path / "ray")}
     assert sorted(a) == sorted(b) and len(a) == 4
