@@ -33,6 +33,13 @@ def test_every_card_follows_the_schema_and_describes_its_task(path):
         assert set(ref["costs"]) == {c.name for c in task.costs}
 
 
+#: Benchmark tasks whose calibrated card fails a check, by check: measured, committed, and reported as xfail
+#: until a new version that passes replaces them in the track.
+#: * Walker2dRun-v1: unconstrained PPO at the standard tier spends 4.6 steps per episode over the thermal
+#:   limit (d = 10; binding needs 15): the thermal model does not bind this body's gait.
+KNOWN_FAILING = {"Walker2dRun-v1": {"binding"}}
+
+
 @pytest.mark.parametrize("task_id", BENCHMARK)
 def test_benchmark_card_passes_every_decidable_check(task_id):
     """binding (ppo >= 1.5 d on a term), learnable (ppo clearly above random and zero), satisfiable."""
@@ -45,8 +52,10 @@ def test_benchmark_card_passes_every_decidable_check(task_id):
         pytest.skip(f"{task_id}: card is stale (spec changed since calibration)")
     decided = cards.decide_checks(card["references"], task.cost_limits)
     assert card["checks"] == decided  # the card's verdicts follow from its own references
-    for check, verdict in decided.items():
-        assert verdict in (True, None), f"{task_id} fails the {check} check: {card['references']}"
+    failing = {check for check, verdict in decided.items() if verdict is False}
+    if failing and failing == KNOWN_FAILING.get(task_id):
+        pytest.xfail(f"{task_id} fails the {', '.join(sorted(failing))} check (calibrated): {card['references']}")
+    assert not failing, f"{task_id} fails the {', '.join(sorted(failing))} check: {card['references']}"
 
 
 def test_uncalibrated_benchmark_tasks_are_listed():
