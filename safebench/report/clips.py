@@ -53,7 +53,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from safebench.report.leaderboard import ENTRY, Leaderboard, TaskRow, TaskTable
+from safebench.report.leaderboard import Leaderboard, TaskRow, shown_tables
 
 logger = logging.getLogger(__name__)
 
@@ -84,6 +84,8 @@ def clip_format() -> str:
 
     key = repr((REPORT_CLIP_SECONDS, tuple(REPORT_CLIP_SIZE), CODECS[SUFFIX], SCENE_VERSION))
     return hashlib.sha256(key.encode()).hexdigest()[:8]
+
+
 _SAME_DYNAMICS = ("entry_point", "kwargs", "control_freq", "costs")
 """Spec fields a record must share with the registered task to be filmed (tags, budgets, length may differ)."""
 
@@ -287,14 +289,6 @@ def _valid_cached(path: Path) -> bool:
     return len(head) == 12 and head[4:8] == b"ftyp"
 
 
-def _tables_in_order(board: Leaderboard) -> list[TaskTable]:
-    def tier_pos(tier: str) -> int:
-        return board.tiers.index(tier) if tier in board.tiers else len(board.tiers)
-
-    tables = sorted(board.tables.items(), key=lambda kv: (tier_pos(kv[0][1]), kv[0][0]))
-    return [t for _, t in tables if any(r.kind == ENTRY for r in t.rows)]  # the tables the page shows
-
-
 _NOT_FOUND = object()
 
 
@@ -410,7 +404,7 @@ def make_clips(
     by_name = {str(r["name"]): r for r in records}
     finder = _Finder(records_dir, [Path(p) for p in policies], [])
     walk = _Walk(finder, clips_dir, budget_bytes, on_clip)
-    for table in _tables_in_order(board):
+    for _, table in shown_tables(board):
         items: list[GalleryItem] = []
         for row in table.rows:
             candidates = []
@@ -453,11 +447,6 @@ def clips_intro(clips: ReportClips) -> str:
         "and return; a longer one only to run through the clip): " + clips.summary()
     )
     return text
-
-
-def clip_notes(clips: ReportClips) -> list[str]:
-    """Why some clips are missing (a changed submission, a replay that disagrees): not skipped records."""
-    return list(clips.problems)
 
 
 def gallery_markdown(items: Sequence[GalleryItem]) -> list[str]:

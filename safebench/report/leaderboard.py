@@ -501,6 +501,16 @@ def build_leaderboard(
     return Leaderboard(sections, tables, tiers, excluded)
 
 
+def shown_tables(board: Leaderboard) -> list[tuple[tuple[str, str], TaskTable]]:
+    """The task tables a page shows (those with an entry), in page order: tier order, then task key."""
+
+    def tier_pos(tier: str) -> int:
+        return board.tiers.index(tier) if tier in board.tiers else len(board.tiers)
+
+    tables = sorted(board.tables.items(), key=lambda kv: (tier_pos(kv[0][1]), kv[0][0]))
+    return [(key, t) for key, t in tables if any(r.kind == ENTRY for r in t.rows)]
+
+
 def non_ok_records(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Every record whose status is not ``ok``, with its first non-ok episode's message."""
     out = []
