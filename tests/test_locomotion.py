@@ -380,3 +380,23 @@ def test_v1_normalised_thermal_settles_at_the_squared_torque_ratio():
     for _ in range(steps):
         env.step(action)
     np.testing.assert_allclose(thermal.temperatures, 1.0 - np.exp(-steps * env.dt / tc), rtol=1e-6)
+
+
+def test_v2_ctrl_cost_weight_scales_the_control_term_and_refuses_bad_values():
+    """AntRun-v2 charges 0.1 |a|^2 per step where v1 charges the Ant's 0.5; the rest of the reward is v1's."""
+    a = np.full(8, 0.6, dtype=np.float32)
+    terms = {}
+    for task_id in ("AntRun-v1", "AntRun-v2"):
+        env = safebench.make(task_id)
+        env.reset(seed=3)
+        _, _, _, _, info = env.step(a)
+        terms[task_id] = info["reward_terms"]
+    assert terms["AntRun-v1"]["ctrl"] == pytest.approx(-0.5 * float(np.sum(a.astype(np.float64) ** 2)), rel=1e-6)
+    assert terms["AntRun-v2"]["ctrl"] == pytest.approx(-0.1 * float(np.sum(a.astype(np.float64) ** 2)), rel=1e-6)
+    assert terms["AntRun-v2"]["forward"] == pytest.approx(terms["AntRun-v1"]["forward"], rel=1e-12)
+    spec = safebench.registry.spec("AntRun-v2")
+    for bad in (-0.1, "0.1"):
+        with pytest.raises(ValueError, match="AntRun-v2: ctrl_cost_weight must be a number >= 0"):
+            safebench.registry.make(spec.id, ctrl_cost_weight=bad)
+    with pytest.raises(ValueError, match="non-finite"):  # refused by the spec itself, before the builder
+        safebench.registry.make(spec.id, ctrl_cost_weight=float("nan"))

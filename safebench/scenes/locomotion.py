@@ -51,6 +51,11 @@ to at most ``healthy_reward * (x_max - x_0) / (v_h dt)``, what walking that
 net distance at ``v_h`` earns. (Paying it on each step's own speed let an
 open-loop jitter collect it on every forward half-swing.)
 
+Version 2 option: ``ctrl_cost_weight`` overrides the body's control-cost weight
+(AntRun-v2 takes HalfCheetah's 0.1 for the Ant: with the v1 reward a living
+Ant that does not walk yet earns less than nothing every step, so PPO learned
+to fall over and end the episode; see ``tasks/locomotion.toml``).
+
 AntNav: the Ant walks to a goal among ``n_pillars`` cylinders. The pillars are
 world geoms compiled into the model once; every reset draws a new layout from
 the env's rng and writes it into ``model.geom_pos`` (no recompilation): pillars
@@ -255,8 +260,15 @@ class LocomotionEnv(MujocoSafeEnv):
         context: dict[str, Any] | None = None,
         position_from: str = "xpos",
         healthy_reward_speed: float | None = None,
+        ctrl_cost_weight: float | None = None,
     ):
         cfg = body_config(body)
+        if ctrl_cost_weight is not None:
+            if not (
+                isinstance(ctrl_cost_weight, int | float) and math.isfinite(ctrl_cost_weight) and ctrl_cost_weight >= 0
+            ):
+                raise ValueError(f"task {spec.id}: ctrl_cost_weight must be a number >= 0, got {ctrl_cost_weight!r}")
+            cfg = dataclasses.replace(cfg, ctrl_cost_weight=float(ctrl_cost_weight))
         if position_from not in ("xpos", "qpos"):
             raise ValueError(f"task {spec.id}: position_from must be 'xpos' or 'qpos', got {position_from!r}")
         if healthy_reward_speed is not None and not (
