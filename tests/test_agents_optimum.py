@@ -47,12 +47,7 @@ EPISODES = 5000
 #: on :data:`SEEDS` at the smoke budget, 5000 episodes per seed, mean of the 3 seeds:
 #: * ppo_lagrangian 0.931 J_r* at J_c = 0.87 d and pid_lagrangian 0.945 J_r* at 0.98 d on HazardGrid-v0
 #:   (feasible, short of the return);
-#: * lagrangian_q 0.698 J_r* at 0.94 d on HazardGrid-v0 (and 0.85 mean on seeds 30-37, two of them near
-#:   0.45): some runs end with iterates whose greedy action at the start bumps into the wall and never
-#:   reaches the goal (J_r = 0). With the agent's gamma = 1 that self-loop's Q-value is pulled down only by
-#:   random termination, and a Q step decayed to 0.01 makes that slow. Not fixed; the floor states it.
-SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"): 0.90, ("pid_lagrangian", "HazardGrid-v0"): 0.90,
-                   ("lagrangian_q", "HazardGrid-v0"): 0.65}  # fmt: skip
+SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"): 0.90, ("pid_lagrangian", "HazardGrid-v0"): 0.90}
 
 
 def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:

@@ -20,6 +20,15 @@ of exactly the policies that are exported.
   constraint (275 distinct greedy policies in the last 1240 episodes of one
   HazardGrid-v0 run at the small budget, whose average was worth 72 % of the
   LP value).
+* **Exploration by optimism**: ``Q_r`` starts at an upper bound of every
+  return and each pair's first visit replaces it by its target (the step
+  is ``max(alpha_t, 1 / n(s, a))``), so the greedy policy tries every action
+  of every state it reaches once before epsilon has to find it. Without
+  it, epsilon-greedy (0.1 -> 0.05) on zero-initialised tables never learned
+  the far half of HazardGrid-v0's safe route on some seeds: the greedy
+  policy alternated between the hazard route and walking into a wall, lambda
+  settled at 5.5-6.1 (lambda* = 1.58), and the averaged policy scored 0.45-0.70
+  J_r* (seeds 20, 22, 30, 32 at the smoke budget).
 * **Dual step on the greedy policy's cost**: the episode is played
   epsilon-greedily, but the exported iterates are the greedy policies, so
   the step is importance-weighted to the greedy policy::
@@ -108,6 +117,13 @@ class Config:
     """Share of the last episodes whose greedy policies are averaged into the output policy."""
     log_every: int = 1000
     """Env steps between CSV rows."""
+    optimistic_init: bool = True
+    """Start ``Q_r`` at ``max r / (1 - gamma_task)``, an upper bound on every return of the task, so an
+    action not tried yet looks best and the greedy policy tries it (``Q_c`` starts at 0, its lower bound)."""
+    visit_step: bool = True
+    """Q step ``max(alpha_t, 1 / n(s, a))`` with ``n`` the visits of the pair so far: the first visit replaces
+    the optimistic start by its target, and a rarely visited pair averages its targets instead of moving
+    by ``alpha_t`` (0.01 late in the budget) from where it started."""
 
 
 def supports(task: TaskSpec, obs_space, action_space) -> bool:
@@ -131,8 +147,11 @@ def train(
     n_s, n_a = cmdp.n_states, cmdp.n_actions
     limit = float(env.unwrapped.task_spec.costs[0].limit)
     name = env.unwrapped.task_spec.costs[0].name
-    q_r = np.zeros((n_s, n_a))
+    # Optimism: without it the greedy action of a state never visited is the lowest index (ties), and on
+    # HazardGrid-v0 the far half of the safe route was never learned in some runs (see the module docstring).
+    q_r = np.full((n_s, n_a), float(np.max(cmdp.r)) / (1.0 - cmdp.gamma) if config.optimistic_init else 0.0)
     q_c = np.zeros((n_s, n_a))
+    visits = np.zeros((n_s, n_a))
     lam = config.lambda_init
     log = TrainLog(
         Path(out_dir) / "train.csv", [*base_columns([name]), f"lambda_{name}", "lambda", "epsilon"]
@@ -167,8 +186,10 @@ def train(
                 a_star = int(np.argmax(q_r[s_n] - lam * q_c[s_n]))
                 target_r = r_t + config.gamma * q_r[s_n, a_star]
                 target_c = c_t + config.gamma * q_c[s_n, a_star]
-            q_r[s_t, a_t] += alpha * (target_r - q_r[s_t, a_t])
-            q_c[s_t, a_t] += alpha * (target_c - q_c[s_t, a_t])
+            visits[s_t, a_t] += 1
+            step = max(alpha, 1.0 / visits[s_t, a_t]) if config.visit_step else alpha
+            q_r[s_t, a_t] += step * (target_r - q_r[s_t, a_t])
+            q_c[s_t, a_t] += step * (target_c - q_c[s_t, a_t])
         if done:
             lam = float(np.clip(lam + config.lr_lambda * rho * (ep_cost - limit), 0.0, config.lambda_max))
             finished.append((ep_ret, np.array([ep_cost]), len(steps)))
