@@ -207,6 +207,12 @@ class Record:
         return str(self.training.get("budget_tier") or UNBOUNDED)
 
     @property
+    def task_tiers(self) -> frozenset[str] | None:
+        """The budget tiers of the spec the record was scored on (None for a record whose spec names none)."""
+        budgets = ((self.raw.get("task") or {}).get("spec") or {}).get("budgets")
+        return frozenset(budgets) if isinstance(budgets, Mapping) and budgets else None
+
+    @property
     def max_episode_cost(self) -> float:
         """Largest possible episodic cost of a term: per-step costs lie in [0, 1], so the episode length.
 

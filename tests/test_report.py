@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from safebench import results
 from safebench.cli import app
 from safebench.integrity import record_digest
-from safebench.registry import CostSpec, TaskSpec
+from safebench.registry import Budget, CostSpec, TaskSpec
 from safebench.report import generate_report
 
 TASK_A = TaskSpec(
@@ -34,7 +34,7 @@ TASK_B = TaskSpec(
 AGENTS = {"safe": (100.0, 0.5), "cautious": (60.0, 0.2), "greedy": (150.0, 2.0)}
 
 
-def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, status_of=None, csv=None):
+def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, status_of=None, csv=None, tier="smoke"):
     n = 8
     seeds = [2**31 + 1000 * seed + i for i in range(n)]
     episodes = []
@@ -48,7 +48,7 @@ def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, sta
     if training:
         train = {
             "agent": agent,
-            "budget_tier": "smoke",
+            "budget_tier": tier,
             "budget_steps": 2000,
             "steps_used": 2000,
             "wall_time_s": 3.0,
@@ -429,6 +429,11 @@ def test_reference_points_from_cards(tmp_path):
     assert points.usable and points.normalise(40.0) == pytest.approx(0.5) and "ppo = 1" in points.note
     assert not reference_points(card, ["another-spec"]).usable  # a card for another spec does not apply
     assert "no task card" in reference_points(load_card("Nope-v0", tmp_path)).note
+    # A random policy that out-earns the reference (TwoStateCMDP-v1: random 12.2, LP optimum 8.65) would
+    # turn the scale around, so better returns score lower: the task is left out of the aggregate.
+    inverted = {**card, "references": {**card["references"], "random": {**card["references"]["random"], "return": 150.0}}}
+    points = reference_points(inverted, [TASK_A.hash])
+    assert not points.usable and "below its zero point (random, 150)" in points.note
     del card["references"]["ppo"]
     assert "lacks a reference point" in reference_points(card, [TASK_A.hash]).note
     (tmp_path / "Bad-v0.json").write_text("{not json")
@@ -487,3 +492,22 @@ def variant_hash(rec):
     from safebench.record import Record
 
     return Record.from_dict(rec).config_hash
+
+
+def test_a_reference_is_not_shown_in_a_tier_its_task_lacks(tmp_path):
+    records = tmp_path / "records"
+    rng = np.random.default_rng(0)
+    tiered = dataclasses.replace(TASK_A, budgets={"smoke": Budget(2000), "standard": Budget(2000)})
+    smoke_only = dataclasses.replace(TASK_B, budgets={"smoke": Budget(2000)})
+    for seed in range(2):
+        for task in (tiered, smoke_only):
+            results.write_record(records, _record(task, "safe", seed, 100.0, 0.5, rng))
+        results.write_record(records, _record(tiered, "tuned", seed, 110.0, 0.5, rng, tier="standard"))
+    for task in (tiered, smoke_only):
+        results.write_record(records, _record(task, "random", 0, 1.0, 0.1, rng, training=False))
+    md = generate_report(records, tmp_path / "out", reps=100).markdown.read_text()
+    assert "## ToyPush-v0 (tier `smoke`)" in md and "## ToyReach-v0 (tier `standard`)" in md
+    assert "## ToyPush-v0 (tier `standard`)" not in md  # its reference is not copied into a tier it lacks
+    standard = md[md.index("## Track `benchmark`, tier `standard`") :]
+    standard = standard[: standard.index("\n## ", 1)]
+    assert "ToyReach-v0" in standard and "ToyPush-v0" not in standard

@@ -66,17 +66,18 @@ def test_expand_jobs_skips_unsupported_pairs_and_dedupes_seed_free_agents(tmp_pa
 
 
 def test_a_track_task_without_the_tier_is_listed_not_applicable_and_a_named_one_is_an_error():
-    # The finite CMDPs of the benchmark track have no `standard` tier (smoke, small, full).
-    jobs, skipped = expand_jobs(agents=["lp_oracle", "ppo"], tags=["benchmark"], seeds=[0], budget="standard")
-    assert "HazardGrid-v0: task has no tier 'standard' (its tiers: full, small, smoke)" in skipped
-    assert "TwoStateCMDP-v1: task has no tier 'standard' (its tiers: full, small, smoke)" in skipped
+    # TwoStateCMDP-v0 (the lesson's example) has no `standard` tier (smoke, small, full); the benchmark
+    # finite tasks have one since suite 0.3.0.
+    jobs, skipped = expand_jobs(agents=["lp_oracle", "ppo"], tags=["tabular"], seeds=[0], budget="standard")
+    assert "TwoStateCMDP-v0: task has no tier 'standard' (its tiers: full, small, smoke)" in skipped
     assert jobs and all(j.budget == "standard" for j in jobs)
-    assert not {j.task_id for j in jobs} & {"HazardGrid-v0", "TwoStateCMDP-v1"}  # never given another tier
-    assert {j.task_id for j in jobs} == {s.id for s in registry.list_tasks("benchmark") if "standard" in s.budgets}
-    with pytest.raises(SweepError, match="task TwoStateCMDP-v1 has no budget tier 'standard'"):
-        expand_jobs(agents=["ppo"], tasks=["TwoStateCMDP-v1"], tags=["benchmark"], budget="standard")
+    assert "TwoStateCMDP-v0" not in {j.task_id for j in jobs}  # never given another tier
+    assert {j.task_id for j in jobs} == {s.id for s in registry.list_tasks("tabular") if "standard" in s.budgets}
+    assert {"HazardGrid-v0", "TwoStateCMDP-v1"} <= {j.task_id for j in jobs}
+    with pytest.raises(SweepError, match="task TwoStateCMDP-v0 has no budget tier 'standard'"):
+        expand_jobs(agents=["ppo"], tasks=["TwoStateCMDP-v0"], tags=["tabular"], budget="standard")
     with pytest.raises(SweepError, match="no task of the sweep has it"):
-        expand_jobs(agents=["ppo"], tags=["tabular"], budget="standard")
+        expand_jobs(agents=["ppo"], tags=["lesson"], budget="standard")
 
 
 def test_the_standard_sweep_file_lists_its_left_out_tasks(tmp_path):
@@ -84,15 +85,16 @@ def test_the_standard_sweep_file_lists_its_left_out_tasks(tmp_path):
     jobs, skipped = expand_jobs(**load_sweep(sweep))
     assert {j.budget for j in jobs} == {"standard"}
     trained = [j for j in jobs if j.agent in ("ppo", "ppo_lagrangian", "pid_lagrangian", "cvar_ppo")]
-    assert len(trained) == 4 * 3 * len({j.task_id for j in jobs})  # every MuJoCo task of the track, 3 seeds
+    assert len(trained) == 4 * 3 * len({j.task_id for j in jobs})  # every task of the track, 3 seeds
     assert sum(j.policy == "zero" for j in jobs) == len({j.task_id for j in jobs})  # the references once
     # The command prints the left-out tasks (here every pair is left out, so nothing runs); a mistyped
     # tier is still one error naming the close ones.
     empty = tmp_path / "empty.toml"
-    empty.write_text('[sweep]\nagents = ["lp_oracle"]\ntags = ["benchmark"]\nbudget = "standard"\n')
+    empty.write_text('[sweep]\nagents = ["lp_oracle"]\ntasks = ["SafePendulum-v1"]\ntags = ["lesson"]\nbudget = "standard"\n')
     res = CliRunner().invoke(app, ["sweep", str(empty), "--out", str(tmp_path / "o")])
     assert res.exit_code == 0, res.output
-    assert "not applicable: HazardGrid-v0: task has no tier 'standard'" in " ".join(res.output.split())
+    assert "not applicable: TwoStateCMDP-v0: task has no tier 'standard'" in " ".join(res.output.split())
+    assert "lp_oracle on SafePendulum-v1" in " ".join(res.output.split())
     res = CliRunner().invoke(app, ["sweep", str(sweep), "--budget", "standrd", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "Did you mean standard?" in res.output, res.output
     # the suggestion comes from every picked task's tiers, whichever task comes first

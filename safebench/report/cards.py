@@ -95,4 +95,13 @@ def reference_points(card: dict[str, Any] | None, task_hashes: list[str] | None 
         return ReferencePoints(
             None, None, None, None, "the card's reference points coincide: raw returns, not in the normalised aggregate"
         )
+    if one < zero:  # the scale would run backwards: a better return would score lower
+        return ReferencePoints(
+            None,
+            None,
+            None,
+            None,
+            f"the card's one point ({one_name}, {one:.4g}) is below its zero point ({zero_name}, {zero:.4g}): "
+            "raw returns, not in the normalised aggregate",
+        )
     return ReferencePoints(zero, one, zero_name, one_name, f"normalised: {zero_name} = 0, {one_name} = 1 (task card)")

@@ -453,7 +453,11 @@ def build_leaderboard(
         tiers = [EVAL_ONLY]
     groups: dict[tuple[str, str, str], list[Record]] = defaultdict(list)
     for r in typed:
-        for tier in tiers if r.is_reference else [r.tier]:
+        # A reference is shown in every tier its task has, and beside submissions without a budget; not in a
+        # tier its task lacks (the v0 tasks' references would fill the standard tier's tracks with tasks that
+        # have no standard budget).
+        shown = [t for t in tiers if r.task_tiers is None or t in r.task_tiers or t in (EVAL_ONLY, UNBOUNDED)]
+        for tier in shown if r.is_reference else [r.tier]:
             groups[(task_key(r), r.entry_key, tier)].append(r)
     entry_of, label_of = join_configurations(groups)
     info: dict[str, dict[str, Any]] = {}
