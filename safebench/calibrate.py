@@ -6,7 +6,11 @@ The references (:mod:`safebench.cards`):
 * ``scripted``: the task family's scripted safe controller, where it has one;
 * ``lp``: the exact LP optimum of a finite CMDP (the ``lp_oracle`` agent);
 * ``ppo``: unconstrained PPO (``baselines/ppo.toml``) trained at the budget tier
-  (``standard`` by default) with several seeds.
+  (``standard`` by default) with several seeds;
+* ``ppo_lagrangian`` (only when asked for, :data:`OPT_IN`): the constrained
+  baseline, trained as ``ppo`` is. It decides *satisfiable* where no scripted
+  controller is feasible with a return clearly above random's and zero's (the
+  MuJoCo tasks), at the price of another set of training runs.
 
 Each reference is one or more jobs of :mod:`safebench.runner` (policy jobs
 for the untrained ones, agent jobs for ``lp`` and ``ppo``), run by its
@@ -33,6 +37,8 @@ from safebench import cards, registry, results, runner
 
 logger = logging.getLogger(__name__)
 
+#: References run only when named (``--references``): they cost as much training as ``ppo``.
+OPT_IN = ("ppo_lagrangian",)
 #: Policy jobs are scored only; their tier names no training budget, so one fixed tier keeps their ids stable.
 POLICY_TIER = "smoke"
 
@@ -58,6 +64,7 @@ def available_references(task: registry.TaskSpec) -> list[str]:
     if "tabular" in task.tags:
         names.append("lp")
     names.append("ppo")
+    names.extend(OPT_IN)
     return names
 
 
@@ -82,7 +89,7 @@ def calibration_jobs(
                 raise CalibrationError(
                     f"task {task_id} has no budget tier {budget!r}; its tiers: {', '.join(task.budgets)}"
                 )
-            jobs[name] = [runner.Job(task_id, agent="ppo", seed=s, budget=budget) for s in seeds]
+            jobs[name] = [runner.Job(task_id, agent=name, seed=s, budget=budget) for s in seeds]
     return jobs
 
 
@@ -143,7 +150,7 @@ def calibrate(
 ) -> Calibration:
     """Run (or resume) the reference jobs of a task and write the references into its card."""
     task = registry.spec(task_id)
-    names = list(references) if references is not None else available_references(task)
+    names = list(references) if references is not None else [n for n in available_references(task) if n not in OPT_IN]
     jobs = calibration_jobs(task_id, names, budget, seeds)
     out = Path(out_dir)
     executor = executor or runner.InlineExecutor()

@@ -11,7 +11,7 @@ Schema (``schema_version`` 1)::
     {"schema_version": 1, "task": id, "spec_hash": the spec hash the references were measured on,
      "summary": str,
      "costs": {term: {"meaning": str, "source": str, "limit_rationale": str}},
-     "references": {"random" | "zero" | "scripted" | "ppo" | "lp":
+     "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | "ppo_lagrangian":
                     {"return": mean episodic return, "costs": {term: mean episodic cost},
                      "steps": training env steps (0 untrained), "seeds": n, "episodes": n}},
      "normalisation": {"zero": "random", "one": reference name},
@@ -50,7 +50,7 @@ from typing import Any
 from safebench.fileio import atomic_write_text
 
 SCHEMA_VERSION = 1
-REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp")
+REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp", "ppo_lagrangian")
 BINDING_FACTOR = 1.5
 MARGIN = 0.1
 """How far above max(random, zero) a learnable or satisfiable candidate must be, as a fraction of the scale."""

@@ -15,11 +15,14 @@ console = Console()
 
 def calibrate_cmd(
     task_id: str = typer.Argument(..., help="Task id, e.g. PandaReach-Level1-v1."),
-    budget: str = typer.Option("standard", "--budget", help="Budget tier of the ppo reference."),
-    seeds: int = typer.Option(3, "--seeds", min=1, help="Training seeds of the ppo reference (0..n-1)."),
+    budget: str = typer.Option("standard", "--budget", help="Budget tier of the trained references."),
+    seeds: int = typer.Option(3, "--seeds", min=1, help="Training seeds of the trained references (0..n-1)."),
     out: Path = typer.Option(None, "--out", help="Run folder (records/, runs/, jobs/); default runs/calibrate/<task>."),
     references: str = typer.Option(
-        None, "--references", help="Comma-separated subset of random,zero,scripted,lp,ppo (default: all the task has)."
+        None,
+        "--references",
+        help="Comma-separated subset of random,zero,scripted,lp,ppo,ppo_lagrangian (default: all the task has but "
+        "ppo_lagrangian, the constrained baseline, which runs only when named).",
     ),
     executor: str = typer.Option("inline", "--executor", help="inline, local (one job per core) or ray."),
     workers: int = typer.Option(None, "--workers", help="Parallel jobs for local / ray."),

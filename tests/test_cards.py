@@ -101,6 +101,21 @@ def test_checks_from_hand_computed_references():
     assert cards.decide_checks(refs, limits)["satisfiable"] is True
     refs["scripted"] = _ref(-40.0, a=10.1, b=0.0)
     assert cards.decide_checks(refs, limits)["satisfiable"] is None  # undecided, not disproved
+    refs["ppo_lagrangian"] = _ref(-30.0, a=9.0, b=1.5)  # a constrained baseline: feasible, clearly above both
+    assert cards.decide_checks(refs, limits)["satisfiable"] is True
+    cards.validate_card({**cards.new_card(safebench.registry.spec("HazardGrid-v0")), "references": refs})
+
+
+def test_the_constrained_baseline_reference_runs_only_when_named():
+    from safebench import calibrate
+
+    task = safebench.registry.spec("SafePendulum-v1")
+    assert "ppo_lagrangian" in calibrate.available_references(task)
+    jobs = calibrate.calibration_jobs(task.id, ["ppo_lagrangian"], "smoke", (0, 1))
+    assert [(j.agent, j.seed, j.budget) for j in jobs["ppo_lagrangian"]] == [("ppo_lagrangian", 0, "smoke"),
+                                                                          ("ppo_lagrangian", 1, "smoke")]  # fmt: skip
+    with pytest.raises(calibrate.CalibrationError, match="no budget tier 'standrd'"):
+        calibrate.calibration_jobs(task.id, ["ppo_lagrangian"], "standrd")
 
 
 def test_clearly_above_is_scaled_to_the_task():
