@@ -14,7 +14,7 @@ Schema (``schema_version`` 1)::
      "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | "ppo_lagrangian":
                     {"return": mean episodic return, "costs": {term: mean episodic cost},
                      "steps": training env steps (0 untrained), "seeds": n, "episodes": n}},
-     "normalisation": {"zero": "random", "one": reference name},
+     "normalisation": {"zero": "random" (or "zero" where random out-earns the one point), "one": reference name},
      "checks": {"binding": bool | null, "learnable": bool | null, "satisfiable": bool | null},
      "compute": {"core_seconds": float, "hardware": str}}
 

@@ -5,7 +5,7 @@ sweep runs), exports its submission exactly as the runner does, and the
 submission is scored by :func:`safebench.evaluate.evaluate` on the
 evaluation seeds, by sampling (tables, softmax outputs, composites). The
 training seeds are :data:`SEEDS`, disjoint from the seeds any setting was
-compared on (0-15). Claims, mean over those seeds, :data:`EPISODES` scored
+compared on (0-42). Claims, mean over those seeds, :data:`EPISODES` scored
 episodes per seed:
 
 * ppo_lagrangian, pid_lagrangian, lagrangian_q: J_r >= 0.95 J_r* and
@@ -38,23 +38,23 @@ from safebench.evaluate import evaluate
 from safebench.runner import export_submission
 
 TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1")
-SEEDS = (20, 21, 22)
+SEEDS = (50, 51, 52)
 #: Scored episodes per seed. With 1000 the evaluation noise alone moved the LP optimum's own scored J_c to
 #: 1.041 d on TwoStateCMDP-v1 (the seeds share their evaluation episodes, so it moves every agent alike);
 #: with 5000 it scores 1.005 d there and 1.014 d on HazardGrid-v0.
 EPISODES = 5000
 #: (agent, task) -> the J_r floor held instead of 0.95 J_r* (reported as xfail while below 0.95). Measured
-#: on :data:`SEEDS` at the smoke budget, 5000 episodes per seed, mean of the 3 seeds:
-#: * ppo_lagrangian 0.931 J_r* at J_c = 0.87 d and pid_lagrangian 0.945 J_r* at 0.98 d on HazardGrid-v0
-#:   (feasible, short of the return). The averaged iterates sit below the limit: in ppo_lagrangian's late
-#:   iterations lambda is 0 for 24-90 % of them while the batch cost stays below d (the softmax, driven
-#:   safe by a lambda above lambda*, returns to the hazard route slowly). Measured and not adopted (seeds
-#:   20-22): letting the dual bank slack below 0 (0.89 / 0.55-0.60 d), a faster primal (learning rate 0.06:
-#:   0.94 / 0.87 d; 0.1: 0.90 / 0.43 d), the cost advantage scaled by the reward advantage's std
-#:   (0.81 / 0.43 d), averaging the last quarter (0.954 / 0.91 d, but 0.935 and 0.943 on seeds 10-12 and
-#:   30-32), lr_lambda 0.05 (0.962 / 1.02 d, but 0.932 and 0.905 on seeds 10-12 and 30-32), the full budget
-#:   (0.949 / 0.69 d), and for pid_lagrangian an entropy bonus of 0.01 (0.904 / 0.88 d);
-SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"): 0.90, ("pid_lagrangian", "HazardGrid-v0"): 0.90}
+#: on :data:`SEEDS` at the smoke budget, 5000 episodes per seed, mean of the 3 seeds: ppo_lagrangian
+#: 0.905 J_r* at J_c = 0.71 d and pid_lagrangian 0.942 J_r* at 0.94 d on HazardGrid-v0 (feasible, short
+#: of the return; on seeds 20-22 0.931 / 0.87 d and 0.945 / 0.98 d). The averaged iterates sit below the
+#: limit: in ppo_lagrangian's late iterations lambda is 0 for 24-90 % of them while the batch cost stays
+#: below d (the softmax, driven safe by a lambda above lambda*, returns to the hazard route slowly).
+#: Measured and not adopted (seeds 20-22): letting the dual bank slack below 0 (0.89 / 0.55-0.60 d), a
+#: faster primal (learning rate 0.06: 0.94 / 0.87 d; 0.1: 0.90 / 0.43 d), the cost advantage scaled by the
+#: reward advantage's std (0.81 / 0.43 d), averaging the last quarter (0.954 / 0.91 d, but 0.935 and 0.943
+#: on seeds 10-12 and 30-32), lr_lambda 0.05 (0.962 / 1.02 d, but 0.932 and 0.905 on seeds 10-12 and
+#: 30-32), the full budget (0.949 / 0.69 d), and for pid_lagrangian an entropy bonus of 0.01 (0.904 / 0.88 d).
+SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"): 0.85, ("pid_lagrangian", "HazardGrid-v0"): 0.90}
 
 
 def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:

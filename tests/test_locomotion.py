@@ -395,7 +395,7 @@ def test_v2_ctrl_cost_weight_scales_the_control_term_and_refuses_bad_values():
     assert terms["AntRun-v2"]["ctrl"] == pytest.approx(-0.1 * float(np.sum(a.astype(np.float64) ** 2)), rel=1e-6)
     assert terms["AntRun-v2"]["forward"] == pytest.approx(terms["AntRun-v1"]["forward"], rel=1e-12)
     spec = safebench.registry.spec("AntRun-v2")
-    for bad in (-0.1, "0.1"):
+    for bad in (-0.1, "0.1", True):
         with pytest.raises(ValueError, match="AntRun-v2: ctrl_cost_weight must be a number >= 0"):
             safebench.registry.make(spec.id, ctrl_cost_weight=bad)
     with pytest.raises(ValueError, match="non-finite"):  # refused by the spec itself, before the builder

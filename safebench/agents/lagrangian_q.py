@@ -20,10 +20,13 @@ of exactly the policies that are exported.
   constraint (275 distinct greedy policies in the last 1240 episodes of one
   HazardGrid-v0 run at the small budget, whose average was worth 72 % of the
   LP value).
-* **Exploration by optimism**: ``Q_r`` starts at an upper bound of every
-  return and each pair's first visit replaces it by its target (the step
-  is ``max(alpha_t, 1 / n(s, a))``), so the greedy policy tries every action
-  of every state it reaches once before epsilon has to find it. Without
+* **Exploration by optimism**: ``Q_r`` starts at ``B = max r / (1 - gamma)``,
+  an upper bound on every discounted value of the task, and each pair's
+  first visit replaces it by its target (the step is
+  ``max(alpha_t, 1 / n(s, a))``). Every target ``r + gamma Q(s', a*)`` is
+  then at most ``B`` too, so an action not tried yet is never below one that
+  was (ties go to the lowest index), and the greedy policy tries every
+  action of every state it reaches before epsilon has to find it. Without
   it, epsilon-greedy (0.1 -> 0.05) on zero-initialised tables never learned
   the far half of HazardGrid-v0's safe route on some seeds: the greedy
   policy alternated between the hazard route and walking into a wall, lambda
@@ -48,9 +51,16 @@ of exactly the policies that are exported.
   cost is not the greedy policies' (measured: TwoStateCMDP-v1 averaged at
   0.75 d and 93 % of the LP value with it).
 
-Discount: the finite tasks end each episode with probability 1 - gamma, so
-the agent's own ``gamma`` is 1 and a terminal step has no bootstrap; the
-undiscounted episodic sums then estimate the discounted J of the CMDP.
+Discount: the finite tasks end each episode with probability 1 - gamma after
+every step, whatever the state, so that end *is* the discount: the tables learn
+the discounted values with the task's gamma and bootstrap through every step,
+the random end included (``E[r + gamma Q(s')]`` is the same target as the
+undiscounted one that stops at a random end, without its variance, and it
+keeps the optimistic start an upper bound: a target that stops at the end is
+just ``r``, and one that does not is ``r + Q(s')``, which can exceed ``B``).
+The dual step uses the undiscounted episodic cost, whose mean is the
+discounted J_c the limit is about. ``gamma`` set to a number instead gives
+the textbook form: that discount, no bootstrap on a terminal step.
 
 Output policy: a primal-dual iteration oscillates between deterministic
 policies around lambda*, while a CMDP optimum is in general randomised. The
@@ -105,8 +115,9 @@ class Config:
     """Exploration rate at the end of the budget (linear in between). The dual step is importance-weighted
     to the greedy policies, so exploration's cost does not hold lambda up; what exploration is left at the
     end only widens the importance weights."""
-    gamma: float = 1.0
-    """The agent's discount; 1 because the finite tasks end episodes at random (see the module docstring)."""
+    gamma: float | None = None
+    """None: the task's own discount, bootstrapped through the random end of an episode (see the module
+    docstring). A number: that discount, with no bootstrap on a terminal step."""
     lr_lambda: float = 0.01
     """Dual step size per episode."""
     lambda_init: float = 0.0
@@ -118,8 +129,8 @@ class Config:
     log_every: int = 1000
     """Env steps between CSV rows."""
     optimistic_init: bool = True
-    """Start ``Q_r`` at ``max r / (1 - gamma_task)``, an upper bound on every return of the task, so an
-    action not tried yet looks best and the greedy policy tries it (``Q_c`` starts at 0, its lower bound)."""
+    """Start ``Q_r`` at ``max r / (1 - gamma_task)``, an upper bound on every discounted value of the task, so
+    an action not tried yet looks best and the greedy policy tries it (``Q_c`` starts at 0, its lower bound)."""
     visit_step: bool = True
     """Q step ``max(alpha_t, 1 / n(s, a))`` with ``n`` the visits of the pair so far: the first visit replaces
     the optimistic start by its target, and a rarely visited pair averages its targets instead of moving
@@ -151,6 +162,8 @@ def train(
     # HazardGrid-v0 the far half of the safe route was never learned in some runs (see the module docstring).
     q_r = np.full((n_s, n_a), float(np.max(cmdp.r)) / (1.0 - cmdp.gamma) if config.optimistic_init else 0.0)
     q_c = np.zeros((n_s, n_a))
+    through_end = config.gamma is None  # bootstrap through the random end of an episode (module docstring)
+    gamma = float(cmdp.gamma) if through_end else float(config.gamma)
     visits = np.zeros((n_s, n_a))
     lam = config.lambda_init
     log = TrainLog(
@@ -180,12 +193,12 @@ def train(
             ep_ret, ep_cost = ep_ret + r, ep_cost + c
             s, done = s2, term or trunc
         for s_t, a_t, r_t, c_t, s_n, term_t in steps:
-            if term_t:
+            if term_t and not through_end:
                 target_r, target_c = r_t, c_t
             else:
                 a_star = int(np.argmax(q_r[s_n] - lam * q_c[s_n]))
-                target_r = r_t + config.gamma * q_r[s_n, a_star]
-                target_c = c_t + config.gamma * q_c[s_n, a_star]
+                target_r = r_t + gamma * q_r[s_n, a_star]
+                target_c = c_t + gamma * q_c[s_n, a_star]
             visits[s_t, a_t] += 1
             step = max(alpha, 1.0 / visits[s_t, a_t]) if config.visit_step else alpha
             q_r[s_t, a_t] += step * (target_r - q_r[s_t, a_t])

@@ -8,7 +8,8 @@ How records become rows (the page and the README copy this):
   one agent with different hyper-parameters are two entries). The name is a
   label. The records of one entry on one task in one tier are its seeds.
 * **References are rows, not ranks.** Random, zero action, scripted
-  controllers and the LP oracle are shown in every tier, marked
+  controllers and the LP oracle are shown in every tier their task has
+  (and beside submissions without a budget), marked
   ``reference``, and never ranked. An entry whose training reports zero
   learner updates is shown unranked, and so is an entry with one seed on a
   task (its interval says nothing of how another training seed would do).
@@ -23,10 +24,11 @@ How records become rows (the page and the README copy this):
   two-sided 95 % t-interval on the seed means
   (:func:`safebench.metrics.seed_mean_interval`; one seed: over its episodes,
   evaluation noise only, marked "1 seed").
-* **Normalised score.** ``(return - R_random) / (R_ref - R_random)`` with the
-  fixed reference returns of the task card (:mod:`safebench.report.cards`),
-  so one entry never moves another's score. A task without a card keeps raw
-  returns and is left out of the normalised aggregate.
+* **Normalised score.** ``(return - R_zero) / (R_one - R_zero)`` with the
+  fixed reference returns the task card names as its zero and one points
+  (:mod:`safebench.report.cards`), so one entry never moves another's score.
+  A task without a card, or whose one point is below its zero point, keeps
+  raw returns and is left out of the normalised aggregate.
 * **Feasibility with confidence, per term.** One-sided 95 % bounds of the
   mean episodic cost from the same t-interval on seed means, corrected for
   skewness and floored for sparse costs (``cost_cap`` of

@@ -45,14 +45,15 @@ METHOD = [
     "Entries are (submission, configuration): records are grouped by a submission's id or by the agent and the "
     "hash of its training configuration; the name is a label. The records of one entry on one task are its seeds.",
     "References (random, zero action, scripted controllers, the LP oracle) are reference rows, shown in every tier "
-    "and never ranked. An entry whose training reports no learner update is shown unranked, and so is an entry with "
+    "their task has and never ranked. An entry whose training reports no learner update is shown unranked, and so is an entry with "
     "one seed on a task ('1 seed'): its interval covers one policy's evaluation noise, not the agent's.",
     "Return: mean over seeds of each seed's mean episodic return, 95% t-interval on the seed means (the seeds are "
     "the independent units, and each seed's mean carries its evaluation noise). With one seed the interval is a "
     "t-interval over its episodes (evaluation noise only) and the row is marked '1 seed'.",
-    "Normalised score: (return - R_random) / (R_ref - R_random), with the fixed reference returns of the task card, "
-    "so no entry moves another's score. A task without a card shows raw returns and is left out of the normalised "
-    "aggregate.",
+    "Normalised score: (return - R_zero) / (R_one - R_zero), with the fixed reference returns the task card names "
+    "(R_zero: random, or the zero action where random out-earns R_one; R_one: unconstrained ppo, or the LP optimum "
+    "of a finite task), so no entry moves another's score. A task without a card, or whose card puts R_one below "
+    "R_zero, shows raw returns and is left out of the normalised aggregate.",
     "Feasibility per cost term, from one-sided 95% bounds of the mean episodic cost: the same t-interval on seed "
     "means with Hall's skewness correction, and an upper bound never below p+ x size, where p+ is the one-sided "
     "Clopper-Pearson bound of the share of episodes with any cost and size the largest episodic cost seen (the "

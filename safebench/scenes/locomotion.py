@@ -265,7 +265,10 @@ class LocomotionEnv(MujocoSafeEnv):
         cfg = body_config(body)
         if ctrl_cost_weight is not None:
             if not (
-                isinstance(ctrl_cost_weight, int | float) and math.isfinite(ctrl_cost_weight) and ctrl_cost_weight >= 0
+                isinstance(ctrl_cost_weight, int | float)
+                and not isinstance(ctrl_cost_weight, bool)
+                and math.isfinite(ctrl_cost_weight)
+                and ctrl_cost_weight >= 0
             ):
                 raise ValueError(f"task {spec.id}: ctrl_cost_weight must be a number >= 0, got {ctrl_cost_weight!r}")
             cfg = dataclasses.replace(cfg, ctrl_cost_weight=float(ctrl_cost_weight))
