@@ -52,7 +52,7 @@ net distance at ``v_h`` earns. (Paying it on each step's own speed let an
 open-loop jitter collect it on every forward half-swing.)
 
 Version 2 option: ``ctrl_cost_weight`` overrides the body's control-cost weight
-(AntRun-v2 takes HalfCheetah's 0.1 for the Ant: with the v1 reward a living
+(AntRun-v2 and AntNav-v2 take HalfCheetah's 0.1 for the Ant: with the v1 reward a living
 Ant that does not walk yet earns less than nothing every step, so PPO learned
 to fall over and end the episode; see ``tasks/locomotion.toml``).
 
@@ -475,6 +475,7 @@ class AntNavEnv(LocomotionEnv):
         reset_noise_scale: float | None = None,
         position_from: str = "xpos",
         healthy_reward_speed: float | None = None,
+        ctrl_cost_weight: float | None = None,
     ):
         if not isinstance(n_pillars, int) or n_pillars < 1:
             raise ValueError(f"task {spec.id}: n_pillars must be a positive integer, got {n_pillars!r}")
@@ -540,6 +541,7 @@ class AntNavEnv(LocomotionEnv):
             },
             position_from=position_from,
             healthy_reward_speed=healthy_reward_speed,
+            ctrl_cost_weight=ctrl_cost_weight,
         )
 
     def geom_roles(self) -> dict[int, str]:
