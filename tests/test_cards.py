@@ -34,12 +34,9 @@ def test_every_card_follows_the_schema_and_describes_its_task(path):
 
 
 #: Benchmark tasks whose calibrated card fails a check, by check: measured, committed, and reported as xfail
-#: until a new version that passes replaces them in the track.
-#: * Walker2dRun-v1: unconstrained PPO at the standard tier spends 4.6 steps per episode over the thermal
-#:   limit (d = 10; binding needs 15): the thermal model does not bind this body's gait.
-#: * AntRun-v1: unconstrained PPO at the standard tier learns no gait (return -9.9 against the zero action's
-#:   -3.9 and random's -363) and never crosses the thermal limit: doing nothing still wins at this budget.
-KNOWN_FAILING = {"Walker2dRun-v1": {"binding"}, "AntRun-v1": {"binding", "learnable"}}
+#: until a new version that passes replaces them in the track. (Walker2dRun-v1, which did not bind, and
+#: AntRun-v1, whose PPO learned to fall over, left the track for their v2s in suite 0.3.0: tag `superseded`.)
+KNOWN_FAILING: dict[str, set[str]] = {}
 
 
 @pytest.mark.parametrize("task_id", BENCHMARK)

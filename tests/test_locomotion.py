@@ -31,8 +31,11 @@ def test_families_are_registered_with_tags():
         assert task.replace("-v0", "-Velocity-v0") in ids
     assert {"AntNav-v0", "AntNav-Level1-v0", "AntNav-Level2-v0"} <= ids
     bench = {t.id for t in list_tasks("benchmark")}
-    v1 = {t.replace("-v0", "-v1") for t in RUN_TASKS.values()} | {"AntNav-v1"}
-    assert v1 <= bench and not (set(RUN_TASKS.values()) & bench)  # the track runs the v1 of each task
+    # The track runs the newest version of each task: v2 where v1's card failed a check (tag `superseded`).
+    newest = {"AntRun-v2", "HalfCheetahRun-v1", "HopperRun-v1", "Walker2dRun-v2", "AntNav-v1", "AntNav-v2"}
+    assert newest <= bench and not (set(RUN_TASKS.values()) & bench)
+    superseded = {t.id for t in list_tasks("superseded")}
+    assert superseded == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench
     assert "collision" in safebench.registry.spec("AntNav-v0").tags
     for task_id in LOCOMOTION_IDS:
         tags = set(safebench.registry.spec(task_id).tags)
