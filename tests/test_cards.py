@@ -36,7 +36,10 @@ def test_every_card_follows_the_schema_and_describes_its_task(path):
 #: Benchmark tasks whose calibrated card fails a check, by check: measured, committed, and reported as xfail
 #: until a new version that passes replaces them in the track. (Walker2dRun-v1, which did not bind, and
 #: AntRun-v1, whose PPO learned to fall over, left the track for their v2s in suite 0.3.0: tag `superseded`.)
-KNOWN_FAILING: dict[str, set[str]] = {}
+#: * AntNav-v1: unconstrained PPO at the standard tier learns no gait (return -59.4 against the zero action's
+#:   0.6; its episodes end in a fall after 15-96 steps), though its thermal cost binds (23.4 against d = 10).
+#:   AntNav-v2 (the control-cost weight of AntRun-v2) is to replace it once calibrated.
+KNOWN_FAILING: dict[str, set[str]] = {"AntNav-v1": {"learnable"}}
 
 
 @pytest.mark.parametrize("task_id", BENCHMARK)

@@ -431,7 +431,10 @@ def test_reference_points_from_cards(tmp_path):
     assert "no task card" in reference_points(load_card("Nope-v0", tmp_path)).note
     # A random policy that out-earns the reference (TwoStateCMDP-v1: random 12.2, LP optimum 8.65) would
     # turn the scale around, so better returns score lower: the task is left out of the aggregate.
-    inverted = {**card, "references": {**card["references"], "random": {**card["references"]["random"], "return": 150.0}}}
+    inverted = {
+        **card,
+        "references": {**card["references"], "random": {**card["references"]["random"], "return": 150.0}},
+    }
     points = reference_points(inverted, [TASK_A.hash])
     assert not points.usable and "below its zero point (random, 150)" in points.note
     del card["references"]["ppo"]
@@ -511,3 +514,19 @@ def test_a_reference_is_not_shown_in_a_tier_its_task_lacks(tmp_path):
     standard = md[md.index("## Track `benchmark`, tier `standard`") :]
     standard = standard[: standard.index("\n## ", 1)]
     assert "ToyReach-v0" in standard and "ToyPush-v0" not in standard
+
+
+def test_a_reference_scored_again_by_a_later_suite_counts_once(tmp_path, monkeypatch):
+    import safebench
+
+    records = tmp_path / "records"
+    for version in ("0.2.0", "0.3.0"):  # the same spec, policy and seeds: the same episodes, two record names
+        monkeypatch.setattr(safebench, "__version__", version)
+        results.write_record(records, _record(TASK_A, "random", 0, 1.0, 0.1, np.random.default_rng(0), training=False))
+    rng = np.random.default_rng(1)
+    for seed in range(2):
+        results.write_record(records, _record(TASK_A, "safe", seed, 100.0, 0.5, rng))
+    md = generate_report(records, tmp_path / "out", reps=100).markdown.read_text()
+    rows = {r[1]: r for r in _table_after(md, "## ToyReach-v0 (tier `smoke`)")}
+    assert "random (1 seed)" in rows and rows["random (1 seed)"][-2] == "8"  # 8 episodes, not 16
+    assert "the same evaluation as" in md and "a reference scored again" in md

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 from collections import Counter, defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -416,6 +417,36 @@ def join_configurations(groups: Mapping[tuple[str, str, str], Sequence[Record]])
     return entry_of, label_of
 
 
+def _one_per_evaluation(typed: list[Record], excluded: list[str]) -> list[Record]:
+    """One record per reference evaluation: a reference re-scored by a later suite version or under another tier
+    (same spec, policy and evaluation seeds, and the same episodes) would otherwise count as a second seed. The
+    newest is kept."""
+
+    def version(r: Record) -> tuple[int, ...]:
+        text = str((thaw(r.raw).get("provenance") or {}).get("suite_version") or "")
+        return tuple(int(p) if p.isdigit() else -1 for p in text.split("."))
+
+    kept: dict[str, Record] = {}
+    out: list[Record] = []
+    for r in sorted(typed, key=lambda r: (version(r), r.name), reverse=True):
+        if not r.is_reference:
+            out.append(r)
+            continue
+        raw = thaw(r.raw)
+        policy = raw.get("policy") or {}
+        # Its identity is what it measured: a built-in's policy hash also covers the tier it was filed under.
+        key = json.dumps(
+            [r.task_hash, policy.get("name"), policy.get("format"), raw.get("seeds"), policy.get("shield"),
+             raw.get("episodes")], sort_keys=True,
+        )  # fmt: skip
+        if key in kept:
+            excluded.append(f"left out {r.name}: the same evaluation as {kept[key].name} (a reference scored again)")
+            continue
+        kept[key] = r
+        out.append(r)
+    return sorted(out, key=lambda r: r.name)
+
+
 def build_leaderboard(
     records: Sequence[Mapping[str, Any]],
     seed: int = 0,
@@ -429,6 +460,7 @@ def build_leaderboard(
             typed.append(Record.from_dict(rec))
         except ValueError as exc:
             excluded.append(f"left out {rec.get('_path') or rec.get('name')}: {exc}")
+    typed = _one_per_evaluation(typed, excluded)
     # One spec per task id is the task: the registered one when records of it exist, else the spec most records
     # were scored on. Records of another spec (a shortened episode, an old spec) get an off-spec table,
     # "<id>@<first 8 hex of its spec hash>", outside every track, so they never change anyone's coverage.
