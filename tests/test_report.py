@@ -530,3 +530,18 @@ def test_a_reference_scored_again_by_a_later_suite_counts_once(tmp_path, monkeyp
     rows = {r[1]: r for r in _table_after(md, "## ToyReach-v0 (tier `smoke`)")}
     assert "random (1 seed)" in rows and rows["random (1 seed)"][-2] == "8"  # 8 episodes, not 16
     assert "the same evaluation as" in md and "a reference scored again" in md
+
+
+def test_a_task_table_states_its_compute_and_where_it_ran(tmp_path):
+    import platform
+
+    records = tmp_path / "records"
+    rng = np.random.default_rng(0)
+    for seed in range(2):  # each record: 3 s of training and 1 s of scoring
+        results.write_record(records, _record(TASK_A, "safe", seed, 100.0, 0.5, rng))
+    results.write_record(records, _record(TASK_A, "random", 0, 1.0, 0.1, rng, training=False))  # not counted
+    result = generate_report(records, tmp_path / "out", reps=100)
+    md = result.markdown.read_text()
+    expected = f"compute: {8 / 3600:.2g} core-hours of training and scoring in its entries' records, on {platform.platform()}"
+    assert expected in md
+    assert "compute: " in (tmp_path / "out" / "index.html").read_text()

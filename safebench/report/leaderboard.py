@@ -168,6 +168,10 @@ class TaskTable:
     tags: tuple[str, ...]
     off_spec: bool = False
     """Records of a spec other than the task's (see build_leaderboard): shown, outside every track."""
+    compute_s: float = 0.0
+    """Core seconds of training and scoring in the entries' records (a job runs on one core; references not counted)."""
+    platforms: tuple[str, ...] = ()
+    """The machines (provenance ``platform``, ``python``) those records were made on."""
 
 
 @dataclasses.dataclass
@@ -514,6 +518,14 @@ def build_leaderboard(
             tables[(task, tier)] = table
         key = (task, entry, tier)
         table.rows.append(task_row(task, entry_of[key], tier, recs, refs[task], label_of[key]))
+        for r in recs:
+            if r.is_reference:
+                continue
+            trained = float((r.training or {}).get("wall_time_s") or 0.0)
+            table.compute_s += float(r.raw.get("wall_time_s") or 0.0) + trained
+            prov = r.raw.get("provenance") or {}
+            where = f"{prov.get('platform') or 'unknown platform'}, python {prov.get('python') or '?'}"
+            table.platforms = tuple(sorted({*table.platforms, where}))
     for table in tables.values():
         assign_ranks(table.rows, lambda r: r.ret.estimate)
     on_spec = {k: i for k, i in info.items() if i["on_spec"]}

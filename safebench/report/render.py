@@ -211,6 +211,15 @@ def _limits_text(table: TaskTable) -> str:
     return "limits: " + ", ".join(f"{t} d = {fmt(d)}" for t, d in sorted(table.limits.items()))
 
 
+def _compute_text(table: TaskTable) -> str:
+    """The table's compute and where it ran, or "" for a table of references only."""
+    if not table.compute_s:
+        return ""
+    hours = table.compute_s / 3600.0
+    where = "; ".join(table.platforms)
+    return f"compute: {hours:.2g} core-hours of training and scoring in its entries' records, on {where}"
+
+
 def _score_note(section: Section) -> str:
     if not section.normalised_tasks:
         return (
@@ -267,6 +276,8 @@ def render_markdown(
             out += [f"![{name}](figures/{name})", ""]
     for (task, tier), table in shown_tables(board):
         out += [f"## {task} (tier `{tier}`)", "", f"{_limits_text(table)}; {table.refs.note}.", ""]
+        if _compute_text(table):
+            out += [_compute_text(table) + ".", ""]
         if len(table.task_hashes) > 1:
             out += [f"Warning: records of {len(table.task_hashes)} different spec hashes of this task id.", ""]
         if table.off_spec:
@@ -474,6 +485,8 @@ def render_html(
         tid = anchor(tier, task)
         out += [f'<section id="{tid}" data-tracks="{e(" ".join(table.tags))}">', f"<h2>{e(task)} (tier {e(tier)})</h2>"]
         out.append(f'<p class="limits">{e(_limits_text(table))}; {e(table.refs.note)}.</p>')
+        if _compute_text(table):
+            out.append(f'<p class="note">{e(_compute_text(table))}.</p>')
         if len(table.task_hashes) > 1:
             out.append(f"<p>Warning: records of {len(table.task_hashes)} different spec hashes of this task id.</p>")
         if table.off_spec:
