@@ -39,7 +39,7 @@ def test_every_card_follows_the_schema_and_describes_its_task(path):
 #: * AntNav-v1: unconstrained PPO at the standard tier learns no gait (return -59.4 against the zero action's
 #:   0.6; its episodes end in a fall after 15-96 steps), though its thermal cost binds (23.4 against d = 10).
 #:   AntNav-v2 (the control-cost weight of AntRun-v2) did not learn either on its first calibration seed
-#:   (-28.1), so it is a `candidate`, not in the track.
+#:   (-28.1), so it is tagged `experimental`, not in the track.
 KNOWN_FAILING: dict[str, set[str]] = {"AntNav-v1": {"learnable"}}
 
 

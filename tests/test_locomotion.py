@@ -36,7 +36,7 @@ def test_families_are_registered_with_tags():
     assert newest <= bench and not (set(RUN_TASKS.values()) & bench)
     superseded = {t.id for t in list_tasks("superseded")}
     assert superseded == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench
-    assert "AntNav-v2" not in bench  # a candidate: its first calibration seed did not learn
+    assert "AntNav-v2" not in bench  # tagged experimental: its first calibration seed did not learn
     assert "collision" in safebench.registry.spec("AntNav-v0").tags
     for task_id in LOCOMOTION_IDS:
         tags = set(safebench.registry.spec(task_id).tags)
