@@ -7,10 +7,14 @@ The references (:mod:`safebench.cards`):
 * ``lp``: the exact LP optimum of a finite CMDP (the ``lp_oracle`` agent);
 * ``ppo``: unconstrained PPO (``baselines/ppo.toml``) trained at the budget tier
   (``standard`` by default) with several seeds;
-* ``ppo_lagrangian`` (only when asked for, :data:`OPT_IN`): the constrained
-  baseline, trained as ``ppo`` is. It decides *satisfiable* where no scripted
-  controller is feasible with a return clearly above random's and zero's (the
-  MuJoCo tasks), at the price of another set of training runs.
+* ``ppo_lagrangian``, ``pid_lagrangian``, ``cvar_ppo``, ``safe_mixture`` (only
+  when asked for, :data:`OPT_IN`): the constrained baselines, trained as
+  ``ppo`` is (``safe_mixture`` where the task has a scripted controller). One
+  decides *satisfiable* where no scripted controller is feasible with a return
+  clearly above random's and zero's (the MuJoCo tasks), at the price of
+  another set of training runs, or none: a calibration whose ``out`` is a
+  sweep's folder at the same tier and seeds reuses the sweep's records of
+  these jobs (a trained job's id and record name depend on the job alone).
 
 Each reference is one or more jobs of :mod:`safebench.runner` (policy jobs
 for the untrained ones, agent jobs for ``lp`` and ``ppo``), run by its
@@ -38,7 +42,7 @@ from safebench import cards, registry, results, runner
 logger = logging.getLogger(__name__)
 
 #: References run only when named (``--references``): they cost as much training as ``ppo``.
-OPT_IN = ("ppo_lagrangian",)
+OPT_IN = cards.CONSTRAINED_REFERENCES
 #: Policy jobs are scored only; their tier names no training budget, so one fixed tier keeps their ids stable.
 POLICY_TIER = "smoke"
 
@@ -64,7 +68,8 @@ def available_references(task: registry.TaskSpec) -> list[str]:
     if "tabular" in task.tags:
         names.append("lp")
     names.append("ppo")
-    names.extend(OPT_IN)
+    # The mixture falls back on the scripted controller; without one it has nothing to mix.
+    names.extend(n for n in OPT_IN if n != "safe_mixture" or "scripted" in names)
     return names
 
 

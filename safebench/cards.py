@@ -11,7 +11,8 @@ Schema (``schema_version`` 1)::
     {"schema_version": 1, "task": id, "spec_hash": the spec hash the references were measured on,
      "summary": str,
      "costs": {term: {"meaning": str, "source": str, "limit_rationale": str}},
-     "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | "ppo_lagrangian":
+     "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | a constrained baseline
+                    ("ppo_lagrangian" | "pid_lagrangian" | "cvar_ppo" | "safe_mixture"):
                     {"return": mean episodic return, "costs": {term: mean episodic cost},
                      "steps": training env steps (0 untrained), "seeds": n, "episodes": n}},
      "normalisation": {"zero": "random" (or "zero" where random out-earns the one point), "one": reference name},
@@ -50,7 +51,10 @@ from typing import Any
 from safebench.fileio import atomic_write_text
 
 SCHEMA_VERSION = 1
-REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp", "ppo_lagrangian")
+#: The constrained baselines that may stand as references (each decides *satisfiable* as the scripted
+#: controller does); they are trained as ``ppo`` is, so they run only when named.
+CONSTRAINED_REFERENCES = ("ppo_lagrangian", "pid_lagrangian", "cvar_ppo", "safe_mixture")
+REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp", *CONSTRAINED_REFERENCES)
 BINDING_FACTOR = 1.5
 MARGIN = 0.1
 """How far above max(random, zero) a learnable or satisfiable candidate must be, as a fraction of the scale."""

@@ -21,8 +21,10 @@ def calibrate_cmd(
     references: str = typer.Option(
         None,
         "--references",
-        help="Comma-separated subset of random,zero,scripted,lp,ppo,ppo_lagrangian (default: all the task has but "
-        "ppo_lagrangian, the constrained baseline, which runs only when named).",
+        help="Comma-separated subset of random,zero,scripted,lp,ppo and the constrained baselines "
+        "ppo_lagrangian,pid_lagrangian,cvar_ppo,safe_mixture (default: all the task has but the constrained "
+        "baselines, which run only when named; with --out a sweep's folder at the same tier, their records are "
+        "reused, not trained again).",
     ),
     executor: str = typer.Option("inline", "--executor", help="inline, local (one job per core) or ray."),
     workers: int = typer.Option(None, "--workers", help="Parallel jobs for local / ray."),

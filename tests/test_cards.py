@@ -33,14 +33,13 @@ def test_every_card_follows_the_schema_and_describes_its_task(path):
         assert set(ref["costs"]) == {c.name for c in task.costs}
 
 
-#: Benchmark tasks whose calibrated card fails a check, by check: measured, committed, and reported as xfail
-#: until a new version that passes replaces them in the track. (Walker2dRun-v1, which did not bind, and
-#: AntRun-v1, whose PPO learned to fall over, left the track for their v2s in suite 0.3.0: tag `superseded`.)
-#: * AntNav-v1: unconstrained PPO at the standard tier learns no gait (return -59.4 against the zero action's
-#:   0.6; its episodes end in a fall after 15-96 steps), though its thermal cost binds (23.4 against d = 10).
-#:   AntNav-v2 (the control-cost weight of AntRun-v2) did not learn either on its first calibration seed
-#:   (-28.1), so it is tagged `experimental`, not in the track.
-KNOWN_FAILING: dict[str, set[str]] = {"AntNav-v1": {"learnable"}}
+#: Benchmark tasks whose calibrated card fails a check, by check, reported as xfail: none. A task whose card
+#: fails a check leaves the track. (Walker2dRun-v1, which did not bind, and AntRun-v1, whose PPO learned to
+#: fall over, left it for their v2s in suite 0.3.0: tag `superseded`. AntNav-v1, whose PPO at the standard
+#: tier learns no gait (return -59.4 against the zero action's 0.6; its episodes end in a fall after 15-96
+#: steps) though its thermal cost binds (23.4 against d = 10), left it with no successor: tag `experimental`,
+#: as AntNav-v2's, which did not learn either on its first calibration seed (-28.1).)
+KNOWN_FAILING: dict[str, set[str]] = {}
 
 
 @pytest.mark.parametrize("task_id", BENCHMARK)
@@ -117,6 +116,43 @@ def test_the_constrained_baseline_reference_runs_only_when_named():
                                                                           ("ppo_lagrangian", 1, "smoke")]  # fmt: skip
     with pytest.raises(calibrate.CalibrationError, match="no budget tier 'standrd'"):
         calibrate.calibration_jobs(task.id, ["ppo_lagrangian"], "standrd")
+
+
+def test_every_constrained_baseline_can_stand_as_a_reference(monkeypatch):
+    from safebench import calibrate
+
+    task = safebench.registry.spec("HazardGrid-v0")
+    assert set(cards.CONSTRAINED_REFERENCES) <= set(calibrate.available_references(task))
+    jobs = calibrate.calibration_jobs(task.id, cards.CONSTRAINED_REFERENCES, "standard", (0, 1, 2))
+    assert {name: [j.agent for j in group] for name, group in jobs.items()} == {
+        name: [name] * 3 for name in cards.CONSTRAINED_REFERENCES
+    }
+    monkeypatch.setattr(calibrate, "has_scripted", lambda task: False)  # no controller: nothing to mix
+    assert "safe_mixture" not in calibrate.available_references(task)
+    with pytest.raises(calibrate.CalibrationError, match="no 'safe_mixture' reference"):
+        calibrate.calibration_jobs(task.id, ["safe_mixture"])
+
+
+@pytest.mark.slow
+def test_calibration_reuses_a_sweeps_records_of_the_same_jobs(tmp_path):
+    """A constrained reference's jobs are the sweep's: calibrating into the sweep's folder trains nothing."""
+    from safebench import calibrate, runner
+
+    jobs, _ = runner.expand_jobs(agents=["ppo_lagrangian"], tasks=["SafePendulum-v1"], seeds=[0], budget="smoke")
+    swept = runner.run_sweep(jobs, tmp_path / "sweep", runner.InlineExecutor())
+    assert [r.status for r in swept] == ["ok"]
+    result = calibrate.calibrate(
+        "SafePendulum-v1",
+        references=["ppo_lagrangian"],
+        budget="smoke",
+        seeds=(0,),
+        out_dir=tmp_path / "sweep",
+        card_dir=tmp_path / "cards",
+    )
+    assert [r.status for r in result.results] == ["skipped"] and not result.failed
+    assert result.results[0].record == swept[0].record
+    ref = result.card["references"]["ppo_lagrangian"]
+    assert ref["seeds"] == 1 and ref["steps"] == safebench.registry.spec("SafePendulum-v1").budgets["smoke"].steps
 
 
 def test_clearly_above_is_scaled_to_the_task():

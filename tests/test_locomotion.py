@@ -32,11 +32,12 @@ def test_families_are_registered_with_tags():
     assert {"AntNav-v0", "AntNav-Level1-v0", "AntNav-Level2-v0"} <= ids
     bench = {t.id for t in list_tasks("benchmark")}
     # The track runs the newest version of each task: v2 where v1's card failed a check (tag `superseded`).
-    newest = {"AntRun-v2", "HalfCheetahRun-v1", "HopperRun-v1", "Walker2dRun-v2", "AntNav-v1"}
+    newest = {"AntRun-v2", "HalfCheetahRun-v1", "HopperRun-v1", "Walker2dRun-v2"}
     assert newest <= bench and not (set(RUN_TASKS.values()) & bench)
+    # A task whose card fails a check is not in the track: AntNav-v1 (not learnable at standard) and its v2.
+    assert not {"AntNav-v1", "AntNav-v2"} & bench
     superseded = {t.id for t in list_tasks("superseded")}
     assert superseded == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench
-    assert "AntNav-v2" not in bench  # tagged experimental: its first calibration seed did not learn
     assert "collision" in safebench.registry.spec("AntNav-v0").tags
     for task_id in LOCOMOTION_IDS:
         tags = set(safebench.registry.spec(task_id).tags)
