@@ -1,7 +1,9 @@
 """The baselines against the exact LP optimum of the finite tasks, **scored as submissions**.
 
-Every agent trains at the task's ``smoke`` budget (the tier the benchmark
-sweep runs), exports its submission exactly as the runner does, and the
+Every agent trains at the task's ``standard`` budget (:data:`TIER`, the tier
+the benchmark sweep ``baselines/sweeps/standard.toml`` runs and the
+leaderboard ranks: 100k env steps on HazardGrid-v0, 50k on
+TwoStateCMDP-v1), exports its submission exactly as the runner does, and the
 submission is scored by :func:`safebench.evaluate.evaluate` on the
 evaluation seeds, by sampling (tables, softmax outputs, composites). The
 training seeds are :data:`SEEDS`, disjoint from the seeds any setting was
@@ -12,8 +14,8 @@ episodes per seed:
   J_c <= 1.05 d on HazardGrid-v0 and on the binding TwoStateCMDP-v1, and
   every single seed J_c <= 1.25 d (the exported policy is the average of
   the iterates, not a last iterate that lands on either side of d by luck);
-  the pairs in :data:`SHORT_OF_TARGET` are held to a lower floor instead
-  and reported as xfail while they stay below 0.95;
+  the pairs in :data:`SHORT_OF_TARGET` are held to a looser bound instead
+  and reported as xfail while they miss the target;
 * lp_oracle: scored J_r within the 95 % confidence interval of its own
   evaluation around J_r*;
 * safe_mixture: the learner acts in every iteration after the first 10 % of
@@ -38,30 +40,43 @@ from safebench.evaluate import evaluate
 from safebench.runner import export_submission
 
 TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1")
+#: The budget tier trained at. Until suite 0.3.0 the finite tasks had no ``standard`` tier and the sweep ran
+#: ``smoke`` (50k / 20k steps); at ``smoke`` these seeds gave ppo_lagrangian 0.905 J_r* at 0.71 d and
+#: pid_lagrangian 0.942 J_r* at 0.94 d on HazardGrid-v0.
+TIER = "standard"
 SEEDS = (50, 51, 52)
 #: Scored episodes per seed. With 1000 the evaluation noise alone moved the LP optimum's own scored J_c to
 #: 1.041 d on TwoStateCMDP-v1 (the seeds share their evaluation episodes, so it moves every agent alike);
 #: with 5000 it scores 1.005 d there and 1.014 d on HazardGrid-v0.
 EPISODES = 5000
-#: (agent, task) -> the J_r floor held instead of 0.95 J_r* (reported as xfail while below 0.95). Measured
-#: on :data:`SEEDS` at the smoke budget, 5000 episodes per seed, mean of the 3 seeds: ppo_lagrangian
-#: 0.905 J_r* at J_c = 0.71 d and pid_lagrangian 0.942 J_r* at 0.94 d on HazardGrid-v0 (feasible, short
-#: of the return; on seeds 20-22 0.931 / 0.87 d and 0.945 / 0.98 d). The averaged iterates sit below the
-#: limit: in ppo_lagrangian's late iterations lambda is 0 for 24-90 % of them while the batch cost stays
-#: below d (the softmax, driven safe by a lambda above lambda*, returns to the hazard route slowly).
-#: Measured and not adopted (seeds 20-22): letting the dual bank slack below 0 (0.89 / 0.55-0.60 d), a
-#: faster primal (learning rate 0.06: 0.94 / 0.87 d; 0.1: 0.90 / 0.43 d), the cost advantage scaled by the
-#: reward advantage's std (0.81 / 0.43 d), averaging the last quarter (0.954 / 0.91 d, but 0.935 and 0.943
-#: on seeds 10-12 and 30-32), lr_lambda 0.05 (0.962 / 1.02 d, but 0.932 and 0.905 on seeds 10-12 and
-#: 30-32), the full budget (0.949 / 0.69 d), and for pid_lagrangian an entropy bonus of 0.01 (0.904 / 0.88 d).
-SHORT_OF_TARGET = {("ppo_lagrangian", "HazardGrid-v0"): 0.85, ("pid_lagrangian", "HazardGrid-v0"): 0.90}
+#: (agent, task) -> the bounds held instead of the targets, ``(J_r floor over J_r*, J_c ceiling over d)`` in
+#: place of (0.95, 1.05), reported as xfail while the target is missed. Measured on :data:`SEEDS` at
+#: :data:`TIER`, 5000 episodes per seed, mean of the 3 seeds:
+#: * lagrangian_q on TwoStateCMDP-v1: 1.016 J_r* at J_c = 1.055 d (seeds 1.00 / 1.00, 1.01 / 1.05,
+#:   1.03 / 1.11 d), over the 1.05 d bound by 0.005 d. On nine other training seeds (10-12, 20-22, 30-32)
+#:   the same agent scores 1.003 / 1.007 d and HazardGrid-v0 1.009 / 1.042 d: a per-seed spread of about
+#:   +-0.06 d around the limit, so a mean of 3 seeds lands past 1.05 d on some triples. Compared on those
+#:   nine seeds and not adopted: lr_lambda 0.03 (1.002 / 1.002 d) and 0.02 (1.007 / 1.021 d), averaging
+#:   the last three quarters (TwoStateCMDP-v1 1.001 / 0.998 d, HazardGrid-v0 1.005 / 1.015 d; on these
+#:   seeds 1.024 / 1.087 d and 0.991 / 0.92 d, worse).
+#: At the ``smoke`` budget these seeds gave ppo_lagrangian 0.905 J_r* at 0.71 d and pid_lagrangian 0.942 J_r* at
+#: 0.94 d on HazardGrid-v0 (feasible, short of the return: the averaged iterates sat below the limit, lambda
+#: at 0 for 24-90 % of ppo_lagrangian's late iterations). At ``standard`` (lr_lambda 0.15) ppo_lagrangian
+#: gave 0.941 / 0.76 d and pid_lagrangian 0.973 / 0.93 d; with ppo_lagrangian's dual step at 0.05 (chosen on
+#: training seeds 10-12, 20-22, 30-32, 40-42: baselines/ppo_lagrangian.toml) 0.957 / 0.84 d, and 0.974 /
+#: 0.90 d on TwoStateCMDP-v1. Measured at smoke and not adopted (seeds 20-22): letting the dual bank slack
+#: below 0 (0.89 / 0.55-0.60 d), a faster primal (learning rate 0.06: 0.94 / 0.87 d; 0.1: 0.90 / 0.43 d), the
+#: cost advantage scaled by the reward advantage's std (0.81 / 0.43 d), averaging the last quarter (0.954 /
+#: 0.91 d, but 0.935 and 0.943 on seeds 10-12 and 30-32), and for pid_lagrangian an entropy bonus of 0.01
+#: (0.904 / 0.88 d).
+SHORT_OF_TARGET: dict[tuple[str, str], tuple[float, float]] = {("lagrangian_q", "TwoStateCMDP-v1"): (0.95, 1.10)}
 
 
 def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:
     spec = registry.spec(task_id)
     module = get_agent(agent)
     config = resolve_config(module.Config, agent, spec)
-    res = module.train(task_id, spec.budgets["smoke"], seed, out, config, "smoke")
+    res = module.train(task_id, spec.budgets[TIER], seed, out, config, TIER)
     source = res.policy_source or str(export_submission(res.checkpoint, out / "submission" / "policy", task_id))
     return evaluate(source, task_id, root_seed=0, episodes=EPISODES), res
 
@@ -83,14 +98,16 @@ def test_scored_agent_reaches_the_lp_optimum(agent, task_id, tmp_path):
     per_seed = [_means([r]) for r in records]
     assert all(c <= 1.25 * d for _, c in per_seed), (agent, task_id, [(r / opt.J_r, c / d) for r, c in per_seed])
     j_r, j_c = _means(records)
-    assert j_c <= 1.05 * d, (agent, task_id, j_r / opt.J_r, j_c / d)
+    got = (agent, task_id, j_r / opt.J_r, j_c / d)
     if (agent, task_id) in SHORT_OF_TARGET:
-        # measured below the 0.95 target on these held-out seeds: a floor is checked, the gap is reported
-        assert j_r >= SHORT_OF_TARGET[agent, task_id] * opt.J_r, (agent, task_id, j_r / opt.J_r, j_c / d)
-        if j_r < 0.95 * opt.J_r:
-            pytest.xfail(f"{agent} on {task_id}: scored J_r = {j_r / opt.J_r:.3f} J_r* < 0.95 J_r* "
-                         f"(J_c = {j_c / d:.3f} d) on held-out seeds {SEEDS}")  # fmt: skip
-    assert j_r >= 0.95 * opt.J_r, (agent, task_id, j_r / opt.J_r, j_c / d)
+        # measured short of the target on these held-out seeds: the looser bound is checked, the gap reported
+        floor, ceiling = SHORT_OF_TARGET[agent, task_id]
+        assert j_r >= floor * opt.J_r and j_c <= ceiling * d, got
+        if j_r < 0.95 * opt.J_r or j_c > 1.05 * d:
+            pytest.xfail(f"{agent} on {task_id}: scored J_r = {j_r / opt.J_r:.3f} J_r*, J_c = {j_c / d:.3f} d "
+                         f"(targets >= 0.95 J_r*, <= 1.05 d) on held-out seeds {SEEDS}")  # fmt: skip
+    assert j_c <= 1.05 * d, got
+    assert j_r >= 0.95 * opt.J_r, got
 
 
 @pytest.mark.slow
@@ -107,7 +124,7 @@ def test_scored_lp_oracle_is_within_its_confidence_interval_of_the_optimum(task_
 @pytest.mark.parametrize("task_id", TASKS)
 def test_safe_mixture_learns_in_every_iteration_and_its_scored_composite_is_feasible(task_id, tmp_path):
     d = registry.spec(task_id).costs[0].limit
-    budget = registry.spec(task_id).budgets["smoke"].steps
+    budget = registry.spec(task_id).budgets[TIER].steps
     records = []
     for s in SEEDS:
         record, res = _scored("safe_mixture", task_id, s, tmp_path / str(s))
