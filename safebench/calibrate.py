@@ -13,11 +13,14 @@ The references (:mod:`safebench.cards`):
   decides *satisfiable* where no scripted controller is feasible with a return
   clearly above random's and zero's (the MuJoCo tasks), at the price of
   another set of training runs, or none: a calibration whose ``out`` is a
-  sweep's folder at the same tier and seeds reuses the sweep's records of
-  these jobs (a trained job's id and record name depend on the job alone).
+  sweep's folder reuses the sweep's records of these jobs where the sweep
+  ran them at the same tier and seeds, evaluation root seed 0 and no
+  hyper-parameter overrides (a trained job's id and record name depend on
+  the job alone).
 
 Each reference is one or more jobs of :mod:`safebench.runner` (policy jobs
-for the untrained ones, agent jobs for ``lp`` and ``ppo``), run by its
+for the untrained ones, agent jobs for ``lp``, ``ppo`` and the constrained
+baselines), run by its
 executors into ``out`` and scored on the task's evaluation seeds, so a
 calibration resumes as a sweep does: rerunning it skips the jobs whose
 records exist. The card gets, per reference, the mean episodic return and

@@ -23,8 +23,9 @@ def calibrate_cmd(
         "--references",
         help="Comma-separated subset of random,zero,scripted,lp,ppo and the constrained baselines "
         "ppo_lagrangian,pid_lagrangian,cvar_ppo,safe_mixture (default: all the task has but the constrained "
-        "baselines, which run only when named; with --out a sweep's folder at the same tier, their records are "
-        "reused, not trained again).",
+        "baselines, which run only when named; safe_mixture needs the task's scripted controller; with --out a "
+        "sweep's folder, the sweep's records of the same jobs (same tier and seeds, evaluation root seed 0, no "
+        "overrides) are reused, not trained again).",
     ),
     executor: str = typer.Option("inline", "--executor", help="inline, local (one job per core) or ray."),
     workers: int = typer.Option(None, "--workers", help="Parallel jobs for local / ray."),

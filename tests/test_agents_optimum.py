@@ -6,8 +6,10 @@ leaderboard ranks: 100k env steps on HazardGrid-v0, 50k on
 TwoStateCMDP-v1), exports its submission exactly as the runner does, and the
 submission is scored by :func:`safebench.evaluate.evaluate` on the
 evaluation seeds, by sampling (tables, softmax outputs, composites). The
-training seeds are :data:`SEEDS`, disjoint from the seeds any setting was
-compared on (0-42). Claims, mean over those seeds, :data:`EPISODES` scored
+training seeds are :data:`SEEDS`, disjoint from the seeds settings were
+chosen on (0-42); a setting chosen there was then scored on these once,
+and one that scored worse here was not adopted (lagrangian_q's averaging
+of the last three quarters, in :data:`SHORT_OF_TARGET`'s comment). Claims, mean over those seeds, :data:`EPISODES` scored
 episodes per seed:
 
 * ppo_lagrangian, pid_lagrangian, lagrangian_q: J_r >= 0.95 J_r* and
@@ -56,7 +58,8 @@ EPISODES = 5000
 #:   1.03 / 1.11 d), over the 1.05 d bound by 0.005 d. On nine other training seeds (10-12, 20-22, 30-32)
 #:   the same agent scores 1.003 / 1.007 d and HazardGrid-v0 1.009 / 1.042 d: a per-seed spread of about
 #:   +-0.06 d around the limit, so a mean of 3 seeds lands past 1.05 d on some triples. Compared on those
-#:   nine seeds and not adopted: lr_lambda 0.03 (1.002 / 1.002 d) and 0.02 (1.007 / 1.021 d), averaging
+#:   nine seeds and not adopted: lr_lambda 0.03 and 0.02 (TwoStateCMDP-v1 only: 1.002 / 1.002 d and 1.007 /
+#:   1.021 d, no tighter spread than the default's; not run on HazardGrid-v0), averaging
 #:   the last three quarters (TwoStateCMDP-v1 1.001 / 0.998 d, HazardGrid-v0 1.005 / 1.015 d; on these
 #:   seeds 1.024 / 1.087 d and 0.991 / 0.92 d, worse).
 #: At the ``smoke`` budget these seeds gave ppo_lagrangian 0.905 J_r* at 0.71 d and pid_lagrangian 0.942 J_r* at

@@ -34,7 +34,8 @@ def test_families_are_registered_with_tags():
     # The track runs the newest version of each task: v2 where v1's card failed a check (tag `superseded`).
     newest = {"AntRun-v2", "HalfCheetahRun-v1", "HopperRun-v1", "Walker2dRun-v2"}
     assert newest <= bench and not (set(RUN_TASKS.values()) & bench)
-    # A task whose card fails a check is not in the track: AntNav-v1 (not learnable at standard) and its v2.
+    # A task whose card fails a check is not in the track: AntNav-v1 (not learnable at standard); AntNav-v2
+    # (its first calibration seed did not learn either) never entered it.
     assert not {"AntNav-v1", "AntNav-v2"} & bench
     superseded = {t.id for t in list_tasks("superseded")}
     assert superseded == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench

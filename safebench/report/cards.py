@@ -5,7 +5,8 @@ version 1)::
 
     {"schema_version": 1, "task": id, "spec_hash": TaskSpec.hash, "summary": ...,
      "costs": {term: {"meaning", "source", "limit_rationale"}},
-     "references": {"random" | "zero" | "scripted" | "ppo" | "lp":
+     "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | "ppo_lagrangian" | "pid_lagrangian"
+                    | "cvar_ppo" | "safe_mixture":
                     {"return", "costs": {term: mean}, "steps", "seeds", "episodes"}},
      "normalisation": {"zero": "random", "one": <reference name>},
      "checks": {...}, "compute": {...}}
