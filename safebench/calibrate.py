@@ -71,8 +71,13 @@ def available_references(task: registry.TaskSpec) -> list[str]:
     if "tabular" in task.tags:
         names.append("lp")
     names.append("ppo")
-    # The mixture falls back on the scripted controller; without one it has nothing to mix.
-    names.extend(n for n in OPT_IN if n != "safe_mixture" or "scripted" in names)
+    # A constrained baseline is a reference where it can train, as a sweep decides (safe_mixture needs the
+    # scripted controller it mixes in).
+    from safebench.agents import get_agent
+    from safebench.policy.architectures import task_spaces
+
+    spaces = task_spaces(task)
+    names.extend(n for n in OPT_IN if get_agent(n).supports(task, *spaces))
     return names
 
 

@@ -9,8 +9,8 @@ evaluation seeds, by sampling (tables, softmax outputs, composites). The
 training seeds are :data:`SEEDS`, disjoint from the seeds settings were
 chosen on (0-42); a setting chosen there was then scored on these once,
 and one that scored worse here was not adopted (lagrangian_q's averaging
-of the last three quarters, in :data:`SHORT_OF_TARGET`'s comment). Claims, mean over those seeds, :data:`EPISODES` scored
-episodes per seed:
+of the last three quarters, in :data:`SHORT_OF_TARGET`'s comment).
+Claims, mean over those seeds, :data:`EPISODES` scored episodes per seed:
 
 * ppo_lagrangian, pid_lagrangian, lagrangian_q: J_r >= 0.95 J_r* and
   J_c <= 1.05 d on HazardGrid-v0 and on the binding TwoStateCMDP-v1, and

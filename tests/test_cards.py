@@ -127,7 +127,9 @@ def test_every_constrained_baseline_can_stand_as_a_reference(monkeypatch):
     assert {name: [j.agent for j in group] for name, group in jobs.items()} == {
         name: [name] * 3 for name in cards.CONSTRAINED_REFERENCES
     }
-    monkeypatch.setattr(calibrate, "has_scripted", lambda task: False)  # no controller: nothing to mix
+    from safebench.agents import safe_mixture
+
+    monkeypatch.setattr(safe_mixture, "supports", lambda task, obs, act: False)  # e.g. no controller to mix in
     assert "safe_mixture" not in calibrate.available_references(task)
     with pytest.raises(calibrate.CalibrationError, match="no 'safe_mixture' reference"):
         calibrate.calibration_jobs(task.id, ["safe_mixture"])

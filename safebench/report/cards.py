@@ -5,8 +5,7 @@ version 1)::
 
     {"schema_version": 1, "task": id, "spec_hash": TaskSpec.hash, "summary": ...,
      "costs": {term: {"meaning", "source", "limit_rationale"}},
-     "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | "ppo_lagrangian" | "pid_lagrangian"
-                    | "cvar_ppo" | "safe_mixture":
+     "references": {one of safebench.cards.REFERENCE_NAMES:
                     {"return", "costs": {term: mean}, "steps", "seeds", "episodes"}},
      "normalisation": {"zero": "random", "one": <reference name>},
      "checks": {...}, "compute": {...}}
