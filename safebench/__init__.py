@@ -18,7 +18,7 @@ from safebench.registry import (
 # unset); safebench.render chooses the headless OpenGL backend from it.
 _USER_MUJOCO_GL = _os.environ.get("MUJOCO_GL")
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 __all__ = [
     "Budget",

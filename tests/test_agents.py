@@ -108,9 +108,35 @@ def test_dual_step_is_bounded_symmetric_and_scale_free():
     for _ in range(50):
         j = rng.uniform(0.0, 10.0)
         np.testing.assert_allclose(small.step(np.array([j])), large.step(np.array([1000.0 * j])))
-    # a violation in the hundreds moves lambda by at most lr per iteration (no jump to the cap)
+    # a violation in the hundreds moves lambda by at most lr * lambda above 1 (no jump to the cap), and a
+    # cost at zero brings it down by the same factor
     hot = multipliers.DualAscent(["a"], np.array([25.0]), 0.035, 33.0, 100.0)
-    assert hot.step(np.array([900.0]))[0] == pytest.approx(33.035)
+    assert hot.step(np.array([900.0]))[0] == pytest.approx(33.0 * 1.035)
+    assert hot.step(np.array([0.0]))[0] == pytest.approx(33.0 * 1.035 * 0.965)
+
+
+def test_dual_step_catches_up_with_a_large_multiplier():
+    """From 0.001, a violation that never ends takes lambda past 30 within 130 updates of lr 0.035 (an
+    additive step would need 860); at zero cost it comes back to 0 in as many."""
+    dual = multipliers.DualAscent(["a"], np.array([10.0]), 0.035, 0.001, 100.0)
+    lams = [dual.step(np.array([700.0]))[0] for _ in range(130)]
+    assert lams[27] < 1.0 < lams[30] and lams[-1] > 30.0
+    assert np.all(np.diff(lams) > 0)
+    down = [dual.step(np.array([0.0]))[0] for _ in range(130)]
+    assert down[-1] == 0.0 and np.all(np.diff(down) <= 0)
+
+
+def test_running_episodes_are_projected_to_their_whole_length():
+    """A batch with no finished episode feeds the multiplier its running episodes' costs at their own
+    rate over the steps they are expected to have left: before any finished, the horizon; after, the
+    mean residual life of the lengths seen."""
+    costs = np.array([[3.0], [10.0], [7.0]])
+    ages = np.array([250, 500, 1000])
+    finished = np.array([False, False, True])
+    z = multipliers.project_costs(costs, ages, finished, np.zeros(0), horizon=1000)
+    np.testing.assert_allclose(z[:, 0], [12.0, 20.0, 7.0])
+    z = multipliers.project_costs(costs, ages, finished, np.array([600.0, 800.0]), horizon=1000)
+    np.testing.assert_allclose(z[:, 0], [3.0 + 3.0 / 250 * 450, 10.0 + 10.0 / 500 * 200, 7.0])
 
 
 def test_cost_advantages_are_centred_not_rescaled():
@@ -455,3 +481,22 @@ def test_safe_mixture_learner_acts_and_updates_in_every_iteration(task_id, tmp_p
     assert len(rows) == 4
     assert all(int(r["learner_steps"]) > 0 for r in rows)
     assert res.final["learner_updates"] == 4
+
+
+@pytest.mark.parametrize("agent", ["ppo_lagrangian", "pid_lagrangian", "cvar_ppo"])
+def test_multiplier_steps_every_iteration_on_long_episodes(agent, tmp_path):
+    """SafePendulum-v1's 200-step episodes span 6 batches of 2 envs x 32 steps; with limits far below its
+    exploration cost lambda still rises in every iteration (fed the running episodes' projected costs),
+    where it used to wait for an episode to end."""
+    base = registry.spec("SafePendulum-v1")
+    tight = tuple(dataclasses.replace(c, limit=0.01) for c in base.costs)
+    registry.register(dataclasses.replace(base, id="SafePendulumTight-v1", costs=tight))
+    try:
+        config = _config(agent, "SafePendulumTight-v1", n_envs=2, rollout_steps=64, n_epochs=1, minibatch_size=32)
+        get_agent(agent).train("SafePendulumTight-v1", Budget(64 * 8), 0, tmp_path, config, "test")
+    finally:
+        registry.unregister("SafePendulumTight-v1")
+    rows = list(csv.DictReader(open(tmp_path / "train.csv")))
+    assert len(rows) == 8 and all(int(r["episodes"]) == 0 for r in rows[:6])
+    lam = [float(r["lambda"]) for r in rows]
+    assert all(b > a for a, b in zip(lam, lam[1:], strict=False)), lam

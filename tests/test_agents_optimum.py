@@ -7,7 +7,7 @@ TwoStateCMDP-v1), exports its submission exactly as the runner does, and the
 submission is scored by :func:`safebench.evaluate.evaluate` on the
 evaluation seeds, by sampling (tables, softmax outputs, composites). The
 training seeds are :data:`SEEDS`, disjoint from the seeds settings were
-chosen on (0-42); a setting chosen there was then scored on these once,
+chosen on (0-42, 100-129); a setting chosen there was then scored on these once,
 and one that scored worse here was not adopted (lagrangian_q's averaging
 of the last three quarters, in :data:`SHORT_OF_TARGET`'s comment).
 Claims, mean over those seeds, :data:`EPISODES` scored episodes per seed:
@@ -52,16 +52,15 @@ SEEDS = (50, 51, 52)
 #: with 5000 it scores 1.005 d there and 1.014 d on HazardGrid-v0.
 EPISODES = 5000
 #: (agent, task) -> the bounds held instead of the targets, ``(J_r floor over J_r*, J_c ceiling over d)`` in
-#: place of (0.95, 1.05), reported as xfail while the target is missed. Measured on :data:`SEEDS` at
-#: :data:`TIER`, 5000 episodes per seed, mean of the 3 seeds:
-#: * lagrangian_q on TwoStateCMDP-v1: 1.016 J_r* at J_c = 1.055 d (seeds 1.00 / 1.00, 1.01 / 1.05,
-#:   1.03 / 1.11 d), over the 1.05 d bound by 0.005 d. On nine other training seeds (10-12, 20-22, 30-32)
-#:   the same agent scores 1.003 / 1.007 d and HazardGrid-v0 1.009 / 1.042 d: a per-seed spread of about
-#:   +-0.06 d around the limit, so a mean of 3 seeds lands past 1.05 d on some triples. Compared on those
-#:   nine seeds and not adopted: lr_lambda 0.03 and 0.02 (TwoStateCMDP-v1 only: 1.002 / 1.002 d and 1.007 /
-#:   1.021 d, no tighter spread than the default's; not run on HazardGrid-v0), averaging
-#:   the last three quarters (TwoStateCMDP-v1 1.001 / 0.998 d, HazardGrid-v0 1.005 / 1.015 d; on these
-#:   seeds 1.024 / 1.087 d and 0.991 / 0.92 d, worse).
+#: place of (0.95, 1.05), reported as xfail while the target is missed: none. Measured on :data:`SEEDS` at
+#: :data:`TIER`, 5000 episodes per seed, mean of the 3 seeds (J_r / J_r* and J_c / d):
+#: * lagrangian_q with its dual step on the cost table's value of the greedy policy (the default since
+#:   suite 0.4.0, ``dual_estimate = "critic"``): TwoStateCMDP-v1 0.973 / 0.88 d, HazardGrid-v0 1.006 / 1.02 d.
+#:   With the importance-weighted episode cost it was listed here at (0.95, 1.10): TwoStateCMDP-v1 1.016 /
+#:   1.055 d (seeds 1.00 / 1.00, 1.01 / 1.05, 1.03 / 1.11 d); over 30 other seeds its per-seed spread was
+#:   0.078 d around 0.999 d, so a mean of 3 seeds passed 1.05 d on some triples (the comparison is in
+#:   :mod:`safebench.agents.lagrangian_q`). Compared on nine other seeds before that and not adopted: lr_lambda
+#:   0.03 and 0.02, averaging the last three quarters.
 #: At the ``smoke`` budget these seeds gave ppo_lagrangian 0.905 J_r* at 0.71 d and pid_lagrangian 0.942 J_r* at
 #: 0.94 d on HazardGrid-v0 (feasible, short of the return: the averaged iterates sat below the limit, lambda
 #: at 0 for 24-90 % of ppo_lagrangian's late iterations). At ``standard`` (lr_lambda 0.15) ppo_lagrangian
@@ -71,8 +70,9 @@ EPISODES = 5000
 #: below 0 (0.89 / 0.55-0.60 d), a faster primal (learning rate 0.06: 0.94 / 0.87 d; 0.1: 0.90 / 0.43 d), the
 #: cost advantage scaled by the reward advantage's std (0.81 / 0.43 d), averaging the last quarter (0.954 /
 #: 0.91 d, but 0.935 and 0.943 on seeds 10-12 and 30-32), and for pid_lagrangian an entropy bonus of 0.01
-#: (0.904 / 0.88 d).
-SHORT_OF_TARGET: dict[tuple[str, str], tuple[float, float]] = {("lagrangian_q", "TwoStateCMDP-v1"): (0.95, 1.10)}
+#: (0.904 / 0.88 d). The multiplier's relative step above lambda = 1 (suite 0.4.0) leaves these two agents'
+#: finite-task runs unchanged: their lambda stays below 1 there.
+SHORT_OF_TARGET: dict[tuple[str, str], tuple[float, float]] = {}
 
 
 def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:

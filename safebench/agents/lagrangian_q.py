@@ -32,7 +32,23 @@ of exactly the policies that are exported.
   policy alternated between the hazard route and walking into a wall, lambda
   settled at 5.5-6.1 (lambda* = 1.58), and the averaged policy scored 0.45-0.70
   J_r* (seeds 20, 22, 30, 32 at the smoke budget).
-* **Dual step on the greedy policy's cost**: the episode is played
+* **Dual step on the critic's value of the greedy policy** (``dual_estimate =
+  "critic"``, the default): after each episode,
+  ``lambda <- clip(lambda + lr_lambda * (Q_c(s_0, g_k(s_0)) - d), 0, lambda_max)``
+  with ``s_0`` the episode's start state: ``Q_c`` is the greedy policy's cost
+  value (the targets above), learned from every transition of every episode,
+  so the step measures the exported iterate's cost with far less noise than
+  one episode gives (as actor-critic Lagrangian methods step on ``V_c(s_0)``).
+  The dual drives the mean of what it measures to ``d``, so the measurement's
+  noise is the averaged policy's error: with the episode's cost below, the
+  averaged policy's J_c had a per-seed spread of 0.078 d on TwoStateCMDP-v1
+  (30 training seeds, 100-129, standard tier, 5000 scored episodes each) and
+  0.059 d on HazardGrid-v0 (15 seeds), so 3-seed means reached 1.044 d and
+  1.073 d; with the critic 0.023 d and 0.013 d. The table's value is biased, not
+  the same way on both tasks (the cause was not measured): the means are 0.878 d / 0.972 J_r* on TwoStateCMDP-v1
+  and 1.023 d / 1.006 J_r* on HazardGrid-v0, against 0.999 d / 1.002 and
+  1.007 d / 1.004 with the episode's cost.
+* **Dual step on the episode's cost** (``dual_estimate = "episode"``): the episode is played
   epsilon-greedily, but the exported iterates are the greedy policies, so
   the step is importance-weighted to the greedy policy::
 
@@ -83,7 +99,7 @@ import numpy as np
 
 from safebench.agents.averaging import IterateAverage
 from safebench.agents.budget import BudgetClock
-from safebench.agents.config import config_dict
+from safebench.agents.config import AgentConfigError, config_dict
 from safebench.agents.output import (
     TABLE_SUBMISSION,
     Iteration,
@@ -99,6 +115,7 @@ from safebench.registry import Budget, TaskSpec
 from safebench.seeding import training_seeds
 
 NAME = "lagrangian_q"
+DUAL_ESTIMATES = ("critic", "episode")
 
 
 @dataclasses.dataclass
@@ -126,6 +143,10 @@ class Config:
     """Upper bound of the multiplier."""
     average_fraction: float = 0.5
     """Share of the last episodes whose greedy policies are averaged into the output policy."""
+    dual_estimate: str = "critic"
+    """What the dual step measures (module docstring): ``"critic"`` the cost table's value of the episode's
+    greedy policy at its start state, ``Q_c(s_0, g_k(s_0))``; ``"episode"`` the importance-weighted cost of
+    the episode it played."""
     log_every: int = 1000
     """Env steps between CSV rows."""
     optimistic_init: bool = True
@@ -152,6 +173,8 @@ def train(
     task_id: str, budget: Budget, seed: int, out_dir: Path, config: Config, budget_tier: str = ""
 ) -> TrainResult:
     """Train on a finite task within ``budget``; writes ``train.csv`` and ``checkpoint/`` under ``out_dir``."""
+    if config.dual_estimate not in DUAL_ESTIMATES:
+        raise AgentConfigError(f"dual_estimate must be one of {DUAL_ESTIMATES}, got {config.dual_estimate!r}")
     rng = seed_everything(seed)
     clock = BudgetClock(budget)
     env, cmdp = finite_cmdp(task_id)
@@ -180,7 +203,7 @@ def train(
         alpha = config.learning_rate + (config.learning_rate_final - config.learning_rate) * progress
         g = greedy(q_r, q_c, lam)  # this episode's iterate, fixed while it plays
         episode_policies.append(g)
-        ep_ret, ep_cost, rho = 0.0, 0.0, 1.0
+        ep_ret, ep_cost, rho, s0 = 0.0, 0.0, 1.0, s
         steps: list[tuple[int, int, float, float, int, bool]] = []
         done = False
         while not done and not clock.done(1):
@@ -204,7 +227,11 @@ def train(
             q_r[s_t, a_t] += step * (target_r - q_r[s_t, a_t])
             q_c[s_t, a_t] += step * (target_c - q_c[s_t, a_t])
         if done:
-            lam = float(np.clip(lam + config.lr_lambda * rho * (ep_cost - limit), 0.0, config.lambda_max))
+            if config.dual_estimate == "critic":  # the exported iterate's cost, from all episodes so far
+                measured = float(q_c[s0, g[s0]]) - limit
+            else:
+                measured = rho * (ep_cost - limit)
+            lam = float(np.clip(lam + config.lr_lambda * measured, 0.0, config.lambda_max))
             finished.append((ep_ret, np.array([ep_cost]), len(steps)))
             s, _ = env.reset()
         else:  # the budget ended inside the episode: it measured nothing whole, and is not an iterate

@@ -2,8 +2,11 @@
 
 The training loop (:mod:`safebench.agents.lagrangian`) calls, once per
 iteration, ``update(costs, lengths)`` with the undiscounted episodic costs
-(E, m) and lengths of the episodes the learner finished in the batch (not
-called when there are none),
+(E, m) and lengths of the episodes the learner finished in the batch, or,
+in a batch where the learner finished none (a 1000-step episode spans four
+batches of 8 envs x 256 steps), ``update_running(projected)`` with its
+running episodes' costs projected to their whole length
+(:func:`project_costs`), so lambda steps every iteration on every task;
 and ``cost_weights(ro)`` for the per-sample weight of each cost
 advantage in the surrogate
 
@@ -18,9 +21,16 @@ advantage by its limit, so the same settings (and the same lambda) serve a
 finite CMDP with d = 1 and a locomotion task with d = 200. A limit must be
 positive (the loop refuses ``d <= MIN_LIMIT`` before training).
 
+Above lambda = 1 the steps are relative to lambda (``lr * max(1, lambda)``
+per unit of violation): the lambda a task needs differs by orders of
+magnitude between tasks (about 0.2 on HazardGrid-v0; above 4.4 on
+HalfCheetahRun-v1, where 125 additive steps of 0.035 left the cost at 60-80 d),
+and an additive step covers one unit per ``1 / lr`` updates, a relative
+one a factor e. Below 1 (the finite tasks' range) the rule is additive.
+
 * :class:`DualAscent` (ppo_lagrangian, safe_mixture, and the outer step of
   cvar_ppo): projected ascent on the relative violation clipped to
-  [-1, 1], so a step is at most ``lr`` (OmniSafe's ``PPOLag`` bounds its
+  [-1, 1], so a step is at most ``lr * max(1, lambda)`` (OmniSafe's ``PPOLag`` bounds its
   steps with Adam on lambda, ``lambda_lr = 0.035``; Adam's step also
   shrinks for a long while after one large violation, which here kept
   lambda high long after the cost had fallen below the limit).
@@ -57,6 +67,10 @@ class Multiplier:
         """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
         raise NotImplementedError
 
+    def update_running(self, projected: np.ndarray) -> None:
+        """Feed a batch in which the learner finished no episode: its running episodes' projected costs (E, m)."""
+        self.update(projected, None)
+
     def cost_weights(self, ro) -> np.ndarray:
         """Per-sample weights (T, N, m) or (m,) of the cost advantages (a mean constraint: lambda itself)."""
         return self.lam
@@ -73,14 +87,16 @@ class Multiplier:
 
 
 class DualAscent(Multiplier):
-    """``lambda <- clip(lambda + lr * clip((J_c - d) / d, -1, 1), 0, lambda_max)`` per term.
+    """``lambda <- clip(lambda + lr * max(1, lambda) * clip((J_c - d) / d, -1, 1), 0, lambda_max)`` per term.
 
     Projected dual ascent on the violation relative to the limit, clipped
     to [-1, 1]: the rule does not depend on the cost's units, a step is at
-    most ``lr`` (a batch with a cost in the hundreds cannot throw lambda to
-    its cap), and it is symmetric (a cost at zero lowers lambda as fast as a
-    cost at twice the limit raises it). It keeps no memory of past batches,
-    so lambda turns as soon as the sign of the violation does.
+    most ``lr`` below lambda = 1 and a fraction ``lr`` of lambda above it (a
+    batch with a cost in the hundreds cannot throw lambda to its cap, and a
+    task that needs lambda = 30 gets there in about 130 updates, not 900),
+    and it is symmetric (a cost at zero lowers lambda as fast as a cost at
+    twice the limit raises it). It keeps no memory of past batches, so
+    lambda turns as soon as the sign of the violation does.
     """
 
     def __init__(self, names: Sequence[str], limits: np.ndarray, lr: float, lam_init: float, lam_max: float):
@@ -92,7 +108,7 @@ class DualAscent(Multiplier):
     def step(self, measured: np.ndarray) -> np.ndarray:
         """One ascent step on ``measured - d`` (a J_c or a CVaR estimate per term); returns lambda."""
         g = np.clip(relative_violation(measured, self.limits), -1.0, 1.0)
-        self.lam = np.clip(self.lam + self.lr * g, 0.0, self.lam_max)
+        self.lam = np.clip(self.lam + self.lr * np.maximum(1.0, self.lam) * g, 0.0, self.lam_max)
         return self.lam
 
     def update(self, costs: np.ndarray, lengths: np.ndarray | None = None) -> None:
@@ -104,7 +120,8 @@ class PIDLagrangian(Multiplier):
     (clipped as in :class:`DualAscent`, so the integral falls as fast as it rises)::
 
         delta_p = EMA(delta)                          (proportional, weight ``ema`` on the old value)
-        I       = clip(I + delta, 0, lambda_max / K_I) (integral, projected, with an anti-windup cap)
+        I       = clip(I + max(1, lambda) delta, 0, lambda_max / K_I) (integral, projected, anti-windup cap;
+                                                        relative above lambda = 1, as DualAscent's step)
         partial = [EMA(delta)(k) - EMA(delta)(k - d_delay)]_+   (derivative: only rising cost counts)
         lambda  = clip(K_P delta_p + K_I I + K_D partial, 0, lambda_max)
 
@@ -136,7 +153,7 @@ class PIDLagrangian(Multiplier):
             self.delta_p = self.ema * self.delta_p + (1 - self.ema) * delta
             self.cost_d = self.ema * self.cost_d + (1 - self.ema) * delta
         i_max = self.lam_max / self.ki if self.ki > 0 else np.inf
-        self.integral = np.clip(self.integral + delta, 0.0, i_max)
+        self.integral = np.clip(self.integral + np.maximum(1.0, self.lam) * delta, 0.0, i_max)
         past = self.history[0] if len(self.history) == self.history.maxlen else self.cost_d
         partial = np.maximum(self.cost_d - past, 0.0)
         self.history.append(self.cost_d.copy())
@@ -161,6 +178,30 @@ def mean_residual_life(lengths: np.ndarray, ages: np.ndarray) -> np.ndarray:
     k = np.searchsorted(t, ages, side="right")  # first index with t > a
     n = t.size - k
     return np.where(n > 0, (tail_sum[k] - n * ages) / np.maximum(n, 1), 0.0)
+
+
+def project_costs(costs: np.ndarray, ages: np.ndarray, finished: np.ndarray, lengths_seen: np.ndarray,
+                  horizon: int | None = None) -> np.ndarray:  # fmt: skip
+    """(E, m) whole-episode costs: a finished episode's as it is; a running one's cost so far plus its own
+    per-step cost rate times the steps it is expected to have left.
+
+    The steps left are the empirical mean residual life ``E[T - a | T > a]`` of the finished lengths
+    ``lengths_seen`` at the episode's age ``a`` (:func:`mean_residual_life`; ``mean(T) - a`` would be wrong
+    for the memoryless horizons of the finite tasks, whose expected remainder does not shrink with age),
+    or, before any episode has finished, ``horizon - a`` (the task's episode length; None: 0). Both parts
+    are undiscounted sums, the quantity the limit is about.
+    """
+    z = np.array(costs, dtype=np.float64, copy=True)
+    open_ = ~np.asarray(finished, dtype=bool)
+    if open_.any():
+        age = np.maximum(np.asarray(ages)[open_], 1).astype(np.float64)
+        seen = np.asarray(lengths_seen, dtype=np.float64)
+        if seen.size:
+            left = mean_residual_life(seen, age)
+        else:
+            left = np.maximum((horizon or 0) - age, 0.0)
+        z[open_] += z[open_] / age[:, None] * left[:, None]
+    return z
 
 
 def ru_cvar(z: np.ndarray, eta: np.ndarray, alpha: float) -> np.ndarray:
@@ -218,15 +259,20 @@ class CVaRDual(Multiplier):
         self.cvar_hat = ru_cvar(z, self.eta, self.alpha)
         self.dual.step(self.cvar_hat)
 
+    def update_running(self, projected: np.ndarray) -> None:
+        """No finished episode in the batch: step the dual on the RU estimate over the window and the
+        projected running episodes (which do not enter the window: eta is the VaR of finished ones)."""
+        projected = np.asarray(projected, dtype=np.float64)
+        if self.eta is None:
+            self.dual.step(projected.mean(0))
+            return
+        self.cvar_hat = ru_cvar(np.concatenate([np.array(self.window), projected]), self.eta, self.alpha)
+        self.dual.step(self.cvar_hat)
+
     def projected_costs(self, ro) -> np.ndarray:
         """(E, m): each episode's undiscounted total cost, projected for the unfinished ones (see above)."""
-        z = ro.episode_costs.copy()
-        open_ = ~ro.episode_finished
-        if open_.any():
-            age = np.maximum(ro.episode_lengths[open_], 1)
-            left = mean_residual_life(np.array(self.window_len, dtype=np.float64), age)
-            z[open_] += z[open_] / age[:, None] * left[:, None]
-        return z
+        return project_costs(ro.episode_costs, ro.episode_lengths, ro.episode_finished,
+                             np.array(self.window_len, dtype=np.float64))  # fmt: skip
 
     def cost_weights(self, ro) -> np.ndarray:
         if self.eta is None:  # no finished episode yet: a mean-cost step, as ppo_lagrangian

@@ -1,16 +1,18 @@
 """PPO-Lagrangian: the primal–dual policy gradient with PPO's clipped surrogate, one multiplier per cost term.
 
     theta <- argmax  E[ min(ratio * A, clip(ratio) * A) ],  A = (A_r - sum_i lambda_i A_c,i) / (1 + sum_i lambda_i)
-    lambda_i <- clip(lambda_i + lr_lambda * clip((J_c,i - d_i) / d_i, -1, 1), 0, lambda_max)
+    lambda_i <- clip(lambda_i + lr_lambda * max(1, lambda_i) * clip((J_c,i - d_i) / d_i, -1, 1), 0, lambda_max)
 
 * Separate reward and cost critics, GAE for both; the reward advantage is
   standardised, each cost advantage only centred (OmniSafe's PPOLag).
 * ``J_c,i`` is the mean undiscounted episodic cost of term ``i`` over the
   episodes that *finished* in the batch (the sum the limit applies to);
-  when none finished, the multiplier is left unchanged.
+  when none finished, over the running ones, each projected to its whole
+  length from its own cost rate (so lambda steps every iteration).
 * The dual step is projected ascent on the violation relative to the
   limit, clipped to [-1, 1] (:class:`safebench.agents.multipliers.DualAscent`):
-  a step is at most ``lr_lambda`` whatever the cost's units. ``lr_lambda``
+  a step is at most ``lr_lambda`` below lambda = 1 and ``lr_lambda * lambda``
+  above it, whatever the cost's units. ``lr_lambda``
   and ``lambda_init`` default to OmniSafe's ``PPOLag`` (``lambda_lr =
   0.035``, ``lagrangian_multiplier_init = 0.001``), which bounds its steps
   with Adam on lambda instead.
@@ -43,7 +45,7 @@ class Config(PPOConfig):
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Largest change of a multiplier in one iteration (the step per unit of relative violation)."""
+    """Largest change of a multiplier in one iteration below lambda = 1 (above: this fraction of lambda)."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
 
