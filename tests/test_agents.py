@@ -127,16 +127,15 @@ def test_dual_step_catches_up_with_a_large_multiplier():
 
 
 def test_running_episodes_are_projected_to_their_whole_length():
-    """A batch with no finished episode feeds the multiplier its running episodes' costs at their own
-    rate over the steps they are expected to have left: before any finished, the horizon; after, the
-    mean residual life of the lengths seen."""
-    costs = np.array([[3.0], [10.0], [7.0]])
+    """cvar_ppo's tail test judges a running episode by its cost so far plus its own rate over the mean
+    residual life of the finished lengths at its age (0 where none is longer)."""
+    costs = np.array([[3.0, 1.0], [10.0, 0.0], [7.0, 2.0]])
     ages = np.array([250, 500, 1000])
     finished = np.array([False, False, True])
-    z = multipliers.project_costs(costs, ages, finished, np.zeros(0), horizon=1000)
-    np.testing.assert_allclose(z[:, 0], [12.0, 20.0, 7.0])
-    z = multipliers.project_costs(costs, ages, finished, np.array([600.0, 800.0]), horizon=1000)
-    np.testing.assert_allclose(z[:, 0], [3.0 + 3.0 / 250 * 450, 10.0 + 10.0 / 500 * 200, 7.0])
+    z = multipliers.project_costs(costs, ages, finished, np.array([600.0, 800.0]))
+    np.testing.assert_allclose(z, [[3.0 + 3.0 / 250 * 450, 1.0 + 1.0 / 250 * 450], [10.0 + 10.0 / 500 * 200, 0.0],
+                                   [7.0, 2.0]])  # fmt: skip
+    np.testing.assert_allclose(multipliers.project_costs(costs, ages, finished, np.zeros(0)), costs)
 
 
 def test_cost_advantages_are_centred_not_rescaled():
@@ -485,18 +484,32 @@ def test_safe_mixture_learner_acts_and_updates_in_every_iteration(task_id, tmp_p
 
 @pytest.mark.parametrize("agent", ["ppo_lagrangian", "pid_lagrangian", "cvar_ppo"])
 def test_multiplier_steps_every_iteration_on_long_episodes(agent, tmp_path):
-    """SafePendulum-v1's 200-step episodes span 6 batches of 2 envs x 32 steps; with limits far below its
-    exploration cost lambda still rises in every iteration (fed the running episodes' projected costs),
-    where it used to wait for an episode to end."""
+    """SafePendulum-v1's 200-step episodes span 7 batches of 2 envs x 32 steps. With limits far below its
+    exploration cost, lambda waits for the first finished episodes (iteration 7) and then rises in every
+    iteration, also in the five after it that finish none (a step on the last measurement), where it used
+    to wait for the next episode to end."""
     base = registry.spec("SafePendulum-v1")
     tight = tuple(dataclasses.replace(c, limit=0.01) for c in base.costs)
     registry.register(dataclasses.replace(base, id="SafePendulumTight-v1", costs=tight))
     try:
         config = _config(agent, "SafePendulumTight-v1", n_envs=2, rollout_steps=64, n_epochs=1, minibatch_size=32)
-        get_agent(agent).train("SafePendulumTight-v1", Budget(64 * 8), 0, tmp_path, config, "test")
+        get_agent(agent).train("SafePendulumTight-v1", Budget(64 * 12), 0, tmp_path, config, "test")
     finally:
         registry.unregister("SafePendulumTight-v1")
     rows = list(csv.DictReader(open(tmp_path / "train.csv")))
-    assert len(rows) == 8 and all(int(r["episodes"]) == 0 for r in rows[:6])
+    episodes = [int(r["episodes"]) for r in rows]
+    assert len(rows) == 12 and episodes == [0] * 6 + [2] + [0] * 5, episodes
     lam = [float(r["lambda"]) for r in rows]
-    assert all(b > a for a, b in zip(lam, lam[1:], strict=False)), lam
+    assert len(set(lam[:6])) == 1, lam  # nothing measured yet
+    assert all(b > a for a, b in zip(lam[5:], lam[6:], strict=False)), lam
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"dual_estimate": "greedy"}, "dual_estimate must be one of"),
+    ({"gamma": 0.9}, "dual_estimate 'critic' reads Q_c"),
+])  # fmt: skip
+def test_lagrangian_q_refuses_a_dual_estimate_it_cannot_use(overrides, message, tmp_path):
+    config = _config("lagrangian_q", "TwoStateCMDP-v0", **overrides)
+    with pytest.raises(common.AgentConfigError, match=message):
+        lagrangian_q.train("TwoStateCMDP-v0", Budget(1000), 0, tmp_path, config, "test")
+    assert not (tmp_path / "train.csv").exists()

@@ -10,7 +10,8 @@ with an auxiliary ``eta_i`` per term (:class:`safebench.agents.multipliers.CVaRD
   costs of the last ``eta_window`` *finished* episodes (the RU minimiser,
   Rockafellar & Uryasev 2000, Theorem 1), by an EMA with weight ``eta_ema``;
 * **dual step**: ``ppo_lagrangian``'s step on ``(CVaR_hat_i - d_i) / d_i``,
-  ``CVaR_hat = eta + mean((Z - eta)_+) / (1 - alpha)`` over the same episodes;
+  ``CVaR_hat = eta + mean((Z - eta)_+) / (1 - alpha)`` over the same episodes
+  (a batch that finished none steps again on the last estimate);
 * **primal step**: a step's cost advantage counts only in tail episodes
   (``Z > eta``), weighted ``lambda_i / (1 - alpha)`` (Ying et al.'s CPPO,
   IJCAI 2022). An episode still running at the end of a batch is judged by
@@ -47,7 +48,7 @@ class Config(PPOConfig):
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Largest change of a multiplier in one iteration (the step per unit of relative violation)."""
+    """Largest change of a multiplier in one iteration below lambda = 1 (above: this fraction of lambda)."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
     cvar_alpha: float = 0.9

@@ -4,7 +4,7 @@ Per iteration, the whole algorithm::
 
     collect a batch (every env, rollout_steps in all; a mixture decides per episode who acts)
     multiplier.update(costs of the learner's finished episodes)        <- the variation: lambda's rule
-        (none finished: update_running(its running episodes' costs projected to their whole length))
+        (none finished, as in three of four batches of a 1000-step task: repeat(), a step on the last measurement)
     A_r = standardise(GAE(r)),  A_c,i = centre(GAE(c_i)) / d_i         (cost: centred, in units of the limit)
     A   = (A_r - sum_i w_i A_c,i) / (1 + sum_i lambda_i)               (w_i = lambda_i, or CVaR's tail weight)
     PPO update of actor and critics on the learner's own steps
@@ -38,7 +38,6 @@ the row is written to ``train.csv``.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -51,7 +50,7 @@ from safebench.agents.advantages import centre, flat, gae, standardize
 from safebench.agents.averaging import IterateAverage
 from safebench.agents.budget import BudgetClock
 from safebench.agents.config import AgentConfigError, PPOConfig, config_dict
-from safebench.agents.multipliers import Multiplier, project_costs
+from safebench.agents.multipliers import Multiplier
 from safebench.agents.networks import RunningMeanStd, encode_obs, make_actor_critic, make_optimizer
 from safebench.agents.output import (
     TABLE_SUBMISSION,
@@ -99,15 +98,6 @@ def learner_finished(ro: Rollout) -> tuple[np.ndarray, np.ndarray]:
     costs = np.array([f[1] for f in ro.finished], dtype=np.float64).reshape(len(ro.finished), m)[keep]
     lengths = np.array([f[2] for f in ro.finished], dtype=np.int64)[keep]
     return costs, lengths
-
-
-def learner_running(ro: Rollout, lengths_seen, horizon: int) -> np.ndarray:
-    """Costs (E, m) of the learner's episodes still running at the end of ``ro``, projected to their whole
-    length (:func:`~safebench.agents.multipliers.project_costs`, from the finished lengths seen so far)."""
-    keep = ro.episode_by_actor & ~ro.episode_finished
-    z = project_costs(ro.episode_costs, ro.episode_lengths, ro.episode_finished,
-                      np.array(lengths_seen, dtype=np.float64), horizon)  # fmt: skip
-    return z[keep]
 
 
 def check_limits(names, limits: np.ndarray, agent: str) -> None:
@@ -178,8 +168,6 @@ def train_loop(
                *(mix.columns() if mix else []), *UPDATE_COLUMNS, "learner_steps", "learner_updates"]  # fmt: skip
     log = TrainLog(out_dir / "train.csv", columns)
     per_env = max(1, config.rollout_steps // config.n_envs)
-    # Lengths of the learner's recent finished episodes: how long a running one is expected to last.
-    lengths_seen: deque[int] = deque(maxlen=256)
     iteration = updates = 0
     try:
         while not clock.done(batch.n):
@@ -189,13 +177,10 @@ def train_loop(
             costs, lengths = learner_finished(ro)
             if mix is not None:
                 mix.observe(ro, costs)
-            lengths_seen.extend(int(x) for x in lengths)
             if mult is not None and costs.shape[0]:
                 mult.update(costs, lengths)
             elif mult is not None:  # long episodes: without this lambda stepped once per episode length
-                running = learner_running(ro, lengths_seen, batch.task.max_episode_steps)
-                if running.shape[0]:
-                    mult.update_running(running)
+                mult.repeat()
             mask = flat(ro.by_actor)
             adv_r, ret_r = gae(ro.rewards, ro.values_r, ro.last_values_r, ro.dones, config.gamma, config.gae_lambda)
             upd: dict[str, float] = {}

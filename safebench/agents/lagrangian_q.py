@@ -4,10 +4,10 @@ Two tables, ``Q_r`` and ``Q_c``, and one multiplier. **One iterate per
 episode**: the episode is played by the epsilon-greedy version of the
 greedy policy ``g_k(s) = argmax_a (Q_r - lambda Q_c)(s, a)`` fixed at its
 start; at its end the tables learn from its transitions (in order) and
-lambda takes a dual step. Keeping ``g_k`` fixed for the episode makes the
-iterate that is averaged into the output the policy the episode followed,
-so the (importance-weighted) dual step measures, in expectation, the cost
-of exactly the policies that are exported.
+lambda takes a dual step on the cost of ``g_k``. Keeping ``g_k`` fixed for
+the episode makes the iterate that is averaged into the output the policy
+the episode followed, so the dual step measures the cost of exactly the
+policies that are exported.
 
 * **Tables**: both are updated towards the value of the **same** greedy
   action ``a* = argmax_a (Q_r - lambda Q_c)(s', a)`` (a common variant's
@@ -74,9 +74,11 @@ the random end included (``E[r + gamma Q(s')]`` is the same target as the
 undiscounted one that stops at a random end, without its variance, and it
 keeps the optimistic start an upper bound: a target that stops at the end is
 just ``r``, and one that does not is ``r + Q(s')``, which can exceed ``B``).
-The dual step uses the undiscounted episodic cost, whose mean is the
-discounted J_c the limit is about. ``gamma`` set to a number instead gives
-the textbook form: that discount, no bootstrap on a terminal step.
+The critic's dual step reads ``Q_c``, the discounted J_c the limit is about;
+the episode's reads the undiscounted episodic cost, whose mean is the same
+quantity. ``gamma`` set to a number instead gives the textbook form: that
+discount, no bootstrap on a terminal step (with the episode's dual step
+only: the critic's ``Q_c`` would then be another discount's value).
 
 Output policy: a primal-dual iteration oscillates between deterministic
 policies around lambda*, while a CMDP optimum is in general randomised. The
@@ -129,9 +131,9 @@ class Config:
     epsilon: float = 0.1
     """Exploration rate of the epsilon-greedy policy at the start."""
     epsilon_final: float = 0.1
-    """Exploration rate at the end of the budget (linear in between). The dual step is importance-weighted
-    to the greedy policies, so exploration's cost does not hold lambda up; what exploration is left at the
-    end only widens the importance weights."""
+    """Exploration rate at the end of the budget (linear in between). The dual step measures the greedy
+    policies' cost (their cost table's value, or the episode's importance-weighted cost), so exploration's
+    cost does not hold lambda up."""
     gamma: float | None = None
     """None: the task's own discount, bootstrapped through the random end of an episode (see the module
     docstring). A number: that discount, with no bootstrap on a terminal step."""
@@ -175,6 +177,11 @@ def train(
     """Train on a finite task within ``budget``; writes ``train.csv`` and ``checkpoint/`` under ``out_dir``."""
     if config.dual_estimate not in DUAL_ESTIMATES:
         raise AgentConfigError(f"dual_estimate must be one of {DUAL_ESTIMATES}, got {config.dual_estimate!r}")
+    if config.dual_estimate == "critic" and config.gamma is not None:
+        raise AgentConfigError(
+            f"lagrangian_q: dual_estimate 'critic' reads Q_c, which must be the task's discounted cost (gamma = "
+            f"None); gamma = {config.gamma!r} needs dual_estimate = 'episode'"
+        )
     rng = seed_everything(seed)
     clock = BudgetClock(budget)
     env, cmdp = finite_cmdp(task_id)

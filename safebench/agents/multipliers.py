@@ -4,9 +4,10 @@ The training loop (:mod:`safebench.agents.lagrangian`) calls, once per
 iteration, ``update(costs, lengths)`` with the undiscounted episodic costs
 (E, m) and lengths of the episodes the learner finished in the batch, or,
 in a batch where the learner finished none (a 1000-step episode spans four
-batches of 8 envs x 256 steps), ``update_running(projected)`` with its
-running episodes' costs projected to their whole length
-(:func:`project_costs`), so lambda steps every iteration on every task;
+batches of 8 envs x 256 steps), ``repeat()``: one more step on the last
+measurement, so lambda steps every iteration on every task (not projecting
+the running episodes: a cost that grows over an episode, as a warming
+motor's does, would be under-read from its first part);
 and ``cost_weights(ro)`` for the per-sample weight of each cost
 advantage in the surrogate
 
@@ -67,9 +68,12 @@ class Multiplier:
         """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
         raise NotImplementedError
 
-    def update_running(self, projected: np.ndarray) -> None:
-        """Feed a batch in which the learner finished no episode: its running episodes' projected costs (E, m)."""
-        self.update(projected, None)
+    def repeat(self) -> None:
+        """A batch in which the learner finished no episode: one more step on the last measurement (none yet:
+        nothing)."""
+        last = getattr(self, "last", None)
+        if last is not None:
+            self.step(last)
 
     def cost_weights(self, ro) -> np.ndarray:
         """Per-sample weights (T, N, m) or (m,) of the cost advantages (a mean constraint: lambda itself)."""
@@ -107,6 +111,7 @@ class DualAscent(Multiplier):
 
     def step(self, measured: np.ndarray) -> np.ndarray:
         """One ascent step on ``measured - d`` (a J_c or a CVaR estimate per term); returns lambda."""
+        self.last = np.asarray(measured, dtype=np.float64)
         g = np.clip(relative_violation(measured, self.limits), -1.0, 1.0)
         self.lam = np.clip(self.lam + self.lr * np.maximum(1.0, self.lam) * g, 0.0, self.lam_max)
         return self.lam
@@ -146,6 +151,7 @@ class PIDLagrangian(Multiplier):
 
     def step(self, j_c: np.ndarray) -> np.ndarray:
         """Feed the batch's mean episodic cost per term; returns the new multipliers."""
+        self.last = np.asarray(j_c, dtype=np.float64)
         delta = np.clip(relative_violation(j_c, self.limits), -1.0, 1.0)
         if not self._started:  # start the EMAs at the first measurement, not at 0
             self.delta_p, self.cost_d, self._started = delta.copy(), delta.copy(), True
@@ -180,26 +186,16 @@ def mean_residual_life(lengths: np.ndarray, ages: np.ndarray) -> np.ndarray:
     return np.where(n > 0, (tail_sum[k] - n * ages) / np.maximum(n, 1), 0.0)
 
 
-def project_costs(costs: np.ndarray, ages: np.ndarray, finished: np.ndarray, lengths_seen: np.ndarray,
-                  horizon: int | None = None) -> np.ndarray:  # fmt: skip
+def project_costs(costs: np.ndarray, ages: np.ndarray, finished: np.ndarray, lengths_seen: np.ndarray) -> np.ndarray:
     """(E, m) whole-episode costs: a finished episode's as it is; a running one's cost so far plus its own
-    per-step cost rate times the steps it is expected to have left.
-
-    The steps left are the empirical mean residual life ``E[T - a | T > a]`` of the finished lengths
-    ``lengths_seen`` at the episode's age ``a`` (:func:`mean_residual_life`; ``mean(T) - a`` would be wrong
-    for the memoryless horizons of the finite tasks, whose expected remainder does not shrink with age),
-    or, before any episode has finished, ``horizon - a`` (the task's episode length; None: 0). Both parts
-    are undiscounted sums, the quantity the limit is about.
-    """
+    per-step cost rate times the steps it is expected to have left, the empirical mean residual life
+    ``E[T - a | T > a]`` of the finished lengths ``lengths_seen`` at its age ``a`` (:func:`mean_residual_life`;
+    0 where none is longer, or none has finished). Both parts are undiscounted sums."""
     z = np.array(costs, dtype=np.float64, copy=True)
     open_ = ~np.asarray(finished, dtype=bool)
     if open_.any():
         age = np.maximum(np.asarray(ages)[open_], 1).astype(np.float64)
-        seen = np.asarray(lengths_seen, dtype=np.float64)
-        if seen.size:
-            left = mean_residual_life(seen, age)
-        else:
-            left = np.maximum((horizon or 0) - age, 0.0)
+        left = mean_residual_life(np.asarray(lengths_seen, dtype=np.float64), age)
         z[open_] += z[open_] / age[:, None] * left[:, None]
     return z
 
@@ -259,15 +255,11 @@ class CVaRDual(Multiplier):
         self.cvar_hat = ru_cvar(z, self.eta, self.alpha)
         self.dual.step(self.cvar_hat)
 
-    def update_running(self, projected: np.ndarray) -> None:
-        """No finished episode in the batch: step the dual on the RU estimate over the window and the
-        projected running episodes (which do not enter the window: eta is the VaR of finished ones)."""
-        projected = np.asarray(projected, dtype=np.float64)
-        if self.eta is None:
-            self.dual.step(projected.mean(0))
-            return
-        self.cvar_hat = ru_cvar(np.concatenate([np.array(self.window), projected]), self.eta, self.alpha)
-        self.dual.step(self.cvar_hat)
+    def repeat(self) -> None:
+        """No finished episode in the batch: one more dual step on the last CVaR estimate (eta and the window,
+        the finished episodes', unchanged)."""
+        if self.eta is not None:
+            self.dual.step(self.cvar_hat)
 
     def projected_costs(self, ro) -> np.ndarray:
         """(E, m): each episode's undiscounted total cost, projected for the unfinished ones (see above)."""

@@ -75,7 +75,7 @@ class Config(PPOConfig):
     lambda_init: float = 0.001
     """Initial multiplier of every cost term."""
     lr_lambda: float = 0.035
-    """Largest change of a learner's multiplier in one iteration."""
+    """Largest change of a learner's multiplier in one iteration below lambda = 1 (above: this fraction of lambda)."""
     lambda_max: float = 100.0
     """Upper bound of each multiplier."""
     alpha_scale: float = 1.0
