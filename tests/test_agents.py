@@ -126,7 +126,7 @@ def test_dual_step_catches_up_with_a_large_multiplier():
     assert down[-1] == 0.0 and np.all(np.diff(down) <= 0)
 
 
-def test_running_episodes_are_projected_to_their_whole_length():
+def test_cvar_projects_running_episodes_to_their_whole_length():
     """cvar_ppo's tail test judges a running episode by its cost so far plus its own rate over the mean
     residual life of the finished lengths at its age (0 where none is longer)."""
     costs = np.array([[3.0, 1.0], [10.0, 0.0], [7.0, 2.0]])

@@ -5,7 +5,7 @@ iteration, ``update(costs, lengths)`` with the undiscounted episodic costs
 (E, m) and lengths of the episodes the learner finished in the batch, or,
 in a batch where the learner finished none (a 1000-step episode spans four
 batches of 8 envs x 256 steps), ``repeat()``: one more step on the last
-measurement, so lambda steps every iteration on every task (not projecting
+measurement, so lambda steps every iteration once a first episode has finished (not projecting
 the running episodes: a cost that grows over an episode, as a warming
 motor's does, would be under-read from its first part);
 and ``cost_weights(ro)`` for the per-sample weight of each cost
@@ -24,8 +24,9 @@ positive (the loop refuses ``d <= MIN_LIMIT`` before training).
 
 Above lambda = 1 the steps are relative to lambda (``lr * max(1, lambda)``
 per unit of violation): the lambda a task needs differs by orders of
-magnitude between tasks (about 0.2 on HazardGrid-v0; above 4.4 on
-HalfCheetahRun-v1, where 125 additive steps of 0.035 left the cost at 60-80 d),
+magnitude between tasks (about 0.2 on HazardGrid-v0; 90-100 on
+HalfCheetahRun-v1, where 125 additive steps of 0.035 ended at 4.4 and left the
+cost at 60-80 d),
 and an additive step covers one unit per ``1 / lr`` updates, a relative
 one a factor e. Below 1 (the finite tasks' range) the rule is additive.
 

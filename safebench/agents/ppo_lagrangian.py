@@ -8,7 +8,8 @@
 * ``J_c,i`` is the mean undiscounted episodic cost of term ``i`` over the
   episodes that *finished* in the batch (the sum the limit applies to);
   when none finished (a 1000-step episode spans four batches), lambda
-  steps again on the last measurement, so it steps every iteration.
+  steps again on the last measurement, so it steps every iteration once a
+  first episode has finished.
 * The dual step is projected ascent on the violation relative to the
   limit, clipped to [-1, 1] (:class:`safebench.agents.multipliers.DualAscent`):
   a step is at most ``lr_lambda`` below lambda = 1 and ``lr_lambda * lambda``
