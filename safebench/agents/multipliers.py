@@ -64,6 +64,12 @@ class Multiplier:
 
     names: list[str]
     lam: np.ndarray
+    last: np.ndarray | None = None
+    """The last measurement ``step`` was fed (None before the first)."""
+
+    def step(self, measured: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        """One step of the rule on a measurement per term; returns lambda."""
+        raise NotImplementedError
 
     def update(self, costs: np.ndarray, lengths: np.ndarray) -> None:  # pragma: no cover - interface
         """Feed the learner's finished episodes of the batch: costs (E, m) and lengths (E,), E >= 1."""
@@ -72,9 +78,8 @@ class Multiplier:
     def repeat(self) -> None:
         """A batch in which the learner finished no episode: one more step on the last measurement (none yet:
         nothing)."""
-        last = getattr(self, "last", None)
-        if last is not None:
-            self.step(last)
+        if self.last is not None:
+            self.step(self.last)
 
     def cost_weights(self, ro) -> np.ndarray:
         """Per-sample weights (T, N, m) or (m,) of the cost advantages (a mean constraint: lambda itself)."""
