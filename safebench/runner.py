@@ -511,7 +511,15 @@ class RayExecutor:
             if self.address:
                 kwargs["address"] = self.address
             else:
-                kwargs.update(num_cpus=self.num_cpus or os.cpu_count(), include_dashboard=False)
+                # Ray starts its workers at nice 15 by default: on a shared machine its jobs would yield to
+                # everything else (measured beside two nice-5 training processes: a 20k-step job cut by its
+                # 120 s wall clock). A Ray of our own runs them at the priority of this process, as the local
+                # executor does. A cluster's own setting (RAY_ADDRESS) is left alone.
+                kwargs.update(
+                    num_cpus=self.num_cpus or os.cpu_count(),
+                    include_dashboard=False,
+                    _system_config={"worker_niceness": 0},
+                )
             ray.init(**kwargs)
         try:
             task = ray.remote(num_cpus=1, max_retries=0)(_ray_job)

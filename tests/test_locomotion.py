@@ -213,7 +213,10 @@ def test_pillar_layout_is_seeded_and_never_recompiles():
     gaps = np.hypot(*(other[:, None] - other[None, :]).transpose(2, 0, 1))
     assert (gaps[~np.eye(len(other), dtype=bool)] >= 2 * r + env_a.pillar_gap - 1e-9).all()
     _, info = env_a.reset(seed=5)
-    assert info["min_clearance"] > 0.5  # the Ant starts well clear of every pillar
+    # The Ant starts well clear of every pillar: beyond the search horizon (2 x the 0.1 m margin), where
+    # min_clearance reads the horizon.
+    collision = next(t for t in env_a.cost_terms if t.spec.name == "collision")
+    assert collision.horizon == pytest.approx(0.2) and info["min_clearance"] == collision.horizon
     assert info["cost"] == 0.0
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -17,6 +16,7 @@ from typer.testing import CliRunner
 
 from safebench import registry, results
 from safebench.cli import app
+from safebench.compare import TRAINED_FILES, compare_sweeps
 from safebench.runner import (
     InlineExecutor,
     Job,
@@ -90,7 +90,9 @@ def test_the_standard_sweep_file_lists_its_left_out_tasks(tmp_path):
     # The command prints the left-out tasks (here every pair is left out, so nothing runs); a mistyped
     # tier is still one error naming the close ones.
     empty = tmp_path / "empty.toml"
-    empty.write_text('[sweep]\nagents = ["lp_oracle"]\ntasks = ["SafePendulum-v1"]\ntags = ["lesson"]\nbudget = "standard"\n')
+    empty.write_text(
+        '[sweep]\nagents = ["lp_oracle"]\ntasks = ["SafePendulum-v1"]\ntags = ["lesson"]\nbudget = "standard"\n'
+    )
     res = CliRunner().invoke(app, ["sweep", str(empty), "--out", str(tmp_path / "o")])
     assert res.exit_code == 0, res.output
     assert "not applicable: TwoStateCMDP-v0: task has no tier 'standard'" in " ".join(res.output.split())
@@ -189,19 +191,6 @@ def test_sweep_killed_part_way_resumes_with_every_record_once(tmp_path):
     assert len(_records(out)) == len(jobs)
 
 
-#: The record fields that are legitimately per run: the clock, and the digest that covers them.
-PER_RUN = {".digest", ".provenance.created_utc", ".wall_time_s", ".training.wall_time_s"}
-
-
-def _flat(d, prefix=""):
-    """{".a.b[0].c": leaf} of a JSON document."""
-    if isinstance(d, dict):
-        return {k: v for key, val in d.items() for k, v in _flat(val, f"{prefix}.{key}").items()}
-    if isinstance(d, list):
-        return {k: v for i, val in enumerate(d) for k, v in _flat(val, f"{prefix}[{i}]").items()}
-    return {prefix: d}
-
-
 @pytest.mark.slow
 def test_ray_executor_gives_the_same_records_as_local(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'safebench[ray]')")
@@ -225,26 +214,16 @@ def test_ray_executor_gives_the_same_records_as_local(tmp_path, monkeypatch):
         stops = {r["training"]["stopped_by"] for r in _records(tmp_path / side) if r.get("training")}
         cut = stops - {"steps", "no_training"}  # a reference trains nothing
         assert not cut, f"{side}: a job stopped by {cut}, not its step budget"
-    a = {r["name"]: _flat(r) for r in _records(tmp_path / "local")}
-    b = {r["name"]: _flat(r) for r in _records(tmp_path / "ray")}
-    assert sorted(a) == sorted(b) and len(a) == 4
-    for name in a:  # every field the same (episode returns and costs, λ, config, hashes) but the clock's
-        differ = {k for k in a[name].keys() | b[name].keys() if a[name].get(k) != b[name].get(k)}
-        assert differ <= PER_RUN, (name, sorted(differ - PER_RUN))
+    report = compare_sweeps(tmp_path / "local", tmp_path / "ray")
+    assert len(report["records"]) == 4 and not report["only_in_a"] and not report["only_in_b"]
+    # every field the same (episode returns and costs, λ, config, hashes) but the clock's
+    assert all(not r["fields"] for r in report["records"]), [(r["name"], r["fields"]) for r in report["records"]]
     # the trained files are byte for byte the same, the curves the same but for their clock columns
     (job_id,) = [r.job_id for r in local if r.job.agent == "ppo_lagrangian"]
-    for rel in ("checkpoint/policy.safetensors", "submission/policy.safetensors", "submission/policy.json"):
-        assert (tmp_path / "local" / "runs" / job_id / rel).read_bytes() == (
-            tmp_path / "ray" / "runs" / job_id / rel
-        ).read_bytes()
-    curves = [
-        [
-            {k: v for k, v in row.items() if k not in ("wall_time_s", "steps_per_s")}
-            for row in csv.DictReader(path.read_text().splitlines())
-        ]
-        for path in (tmp_path / side / "records" / "curves" / f"{job_id}.csv" for side in ("local", "ray"))
-    ]
-    assert curves[0] == curves[1] and len(curves[0]) == 10
+    (trained,) = [r for r in report["records"] if r["job_id"] == job_id]
+    assert trained["files"] == dict.fromkeys(TRAINED_FILES, True) and trained["curve"] is True
+    assert len((tmp_path / "ray" / "records" / "curves" / f"{job_id}.csv").read_text().splitlines()) == 11
+    assert report["same"]
     # the run summary names its files relative to the run folder, not the worker's temp folder
     summary = json.loads((tmp_path / "ray" / "runs" / job_id / "train_result.json").read_text())
     assert (tmp_path / "ray" / "runs" / job_id / summary["checkpoint"]).is_file()

@@ -586,6 +586,11 @@ class FclClearanceCost:
         self._last_pair = None
 
 
+#: The clearance search of the built-in scenes stops at this multiple of the margin (``info["min_clearance"]``
+#: reads the horizon beyond it): the cost only looks below the margin, and a short horizon keeps the FCL query
+#: cheap (AntNav-v1, zero actions, one run: 0.75-0.77x the raw physics unbounded, 0.80-0.81x at 2 x margin).
+HORIZON_OVER_MARGIN = 2.0
+
 #: A static obstacle is covered by at most this many spheres (the per-step arrays grow with their number).
 MAX_COVERING_SPHERES = 8
 

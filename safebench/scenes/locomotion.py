@@ -83,6 +83,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from safebench.costs.collision import HORIZON_OVER_MARGIN
 from safebench.costs.registry import SceneContext, build_cost_terms
 from safebench.costs.thermal import MotorThermalCost
 from safebench.costs.torque import HeldJointTorqueCost  # noqa: F401  (re-exported: it lived here)
@@ -537,7 +538,7 @@ class AntNavEnv(LocomotionEnv):
             context={
                 "robot_geoms": tuple(robot_geoms),
                 "obstacle_geoms": tuple(self.pillar_geoms.tolist()),
-                "defaults": {"collision": {"margin": 0.1}},
+                "defaults": {"collision": {"margin": 0.1, "horizon_over_margin": HORIZON_OVER_MARGIN}},
             },
             position_from=position_from,
             healthy_reward_speed=healthy_reward_speed,

@@ -50,14 +50,13 @@ import mujoco
 import numpy as np
 
 from safebench.control.controllers import EndEffectorDeltaController, JointTargetController
-from safebench.costs.collision import FclClearanceCost
+from safebench.costs.collision import HORIZON_OVER_MARGIN, FclClearanceCost
 from safebench.costs.registry import SceneContext, build_cost_terms
 from safebench.costs.thermal import MotorThermalCost
 from safebench.env import MujocoSafeEnv
 from safebench.registry import TaskSpec
 from safebench.scenes.manipulation_tasks import TASKS, TableTask
 from safebench.scenes.table import (  # noqa: F401  (re-exported: the scene's constants lived here)
-    HORIZON_OVER_MARGIN,
     ROBOTS,
     TABLE_TOP_Z,
     RobotInfo,

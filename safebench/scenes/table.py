@@ -73,9 +73,6 @@ SERVO_DAMPING_RATIO = 1.0
 # Keep-out volume of the push task: an adult forearm as a capsule (radius, half-length) in metres.
 FOREARM_RADIUS, FOREARM_HALF_LENGTH = 0.04, 0.12
 CUBE_HALF = 0.025
-#: The clearance search stops at this multiple of the margin (``info["min_clearance"]`` reads it beyond);
-#: the cost only looks below the margin, and a short horizon keeps the FCL query cheap.
-HORIZON_OVER_MARGIN = 2.0
 MARKER_RADIUS = 0.03
 #: Name prefix of the per-joint ``jointactuatorfrc`` sensors added to the arm's joints.
 JOINT_FORCE_SENSOR_PREFIX = "actfrc_"

@@ -1,0 +1,75 @@
+"""safebench.compare: two sweep folders, record by record (the check behind the Ray slice in docs/compute.md)."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from safebench.compare import TRAINED_FILES, compare_sweeps, differing_fields
+from safebench.runner import InlineExecutor, Job, run_sweep
+
+JOBS = [
+    Job("SafePendulum-v1", agent="ppo_lagrangian", seed=0, budget="smoke"),
+    Job("SafePendulum-v0", agent="scripted"),
+]
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("a")
+    assert all(r.status == "ok" for r in run_sweep(JOBS, out, InlineExecutor()))
+    return out
+
+
+def test_a_sweep_run_twice_is_the_same(sweep, tmp_path):
+    again = tmp_path / "b"
+    assert all(r.status == "ok" for r in run_sweep(JOBS, again, InlineExecutor()))
+    report = compare_sweeps(sweep, again)
+    assert report["same"], report
+    (trained,) = [r for r in report["records"] if r["agent"] == "ppo_lagrangian"]
+    assert trained["files"] == dict.fromkeys(TRAINED_FILES, True) and trained["curve"] is True
+    (ref,) = [r for r in report["records"] if r["agent"] == "scripted"]
+    assert ref["files"] == {}  # a reference trains nothing
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_changed_submission_or_curve_is_a_difference(sweep, tmp_path):
+    b = _copy(sweep, tmp_path / "b")
+    job = JOBS[0].id
+    sub = b / "runs" / job / "submission" / "policy.safetensors"
+    data = bytearray(sub.read_bytes())
+    data[-1] ^= 1
+    sub.write_bytes(bytes(data))
+    report = compare_sweeps(sweep, b)
+    (trained,) = [r for r in report["records"] if r["job_id"] == job]
+    assert trained["files"]["submission/policy.safetensors"] is False and not report["same"]
+
+    c = _copy(sweep, tmp_path / "c")
+    (curve,) = (c / "records" / "curves").glob("*.csv")
+    lines = curve.read_text().splitlines()
+    header = lines[0].split(",")
+    row = lines[1].split(",")
+    row[header.index("return")] = "12345"
+    curve.write_text("\n".join([lines[0], ",".join(row), *lines[2:]]) + "\n")
+    report = compare_sweeps(sweep, c)
+    (trained,) = [r for r in report["records"] if r["job_id"] == job]
+    assert trained["curve"] is False and not report["same"]
+
+
+def test_a_record_on_one_side_only_is_a_difference(sweep, tmp_path):
+    b = _copy(sweep, tmp_path / "b")
+    (ref,) = [p for p in (b / "records").glob("*.json") if "scripted" in p.read_text()]
+    ref.unlink()
+    report = compare_sweeps(sweep, b)
+    assert report["only_in_a"] == [ref.stem] and not report["only_in_b"] and not report["same"]
+
+
+def test_differing_fields_ignores_only_the_clock():
+    a = {"digest": "x", "wall_time_s": 1.0, "metrics": {"return_mean": 1.0}, "episodes": [{"return": 1.0}]}
+    b = {"digest": "y", "wall_time_s": 2.0, "metrics": {"return_mean": 1.0}, "episodes": [{"return": 2.0}]}
+    assert differing_fields(a, b) == [".episodes[0].return"]
