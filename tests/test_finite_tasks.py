@@ -115,13 +115,37 @@ def test_the_two_state_tasks_keep_their_values_and_v1_binds():
     assert solve_lp(hazard, 1.0).J_r == pytest.approx(12.873175789925384)
 
 
+def test_v2_is_v1_with_a_trap_action_the_optimum_never_takes():
+    v1 = registry.make("TwoStateCMDP-v1").unwrapped.cmdp
+    v2 = registry.make("TwoStateCMDP-v2").unwrapped.cmdp
+    np.testing.assert_array_equal(v2.P[:, :2], v1.P)
+    np.testing.assert_array_equal(v2.r[:, :2], v1.r)
+    np.testing.assert_array_equal(v2.c[:, :2], v1.c)
+    d = registry.spec("TwoStateCMDP-v2").costs[0].limit
+    s1, s2 = solve_lp(v1, d), solve_lp(v2, d)
+    assert s2.J_r == pytest.approx(s1.J_r) and s2.lam == pytest.approx(s1.lam)
+    np.testing.assert_allclose(s2.policy[:, :2], s1.policy, atol=1e-9)
+    assert (s2.policy[:, 2] == 0).all()
+    # What v2 is for: v1's random policy out-earns the constrained optimum, v2's is below both it and
+    # the zero action (action 0 always), so a feasible policy can be clearly above random.
+    uniform = evaluate_policy(v1, np.full((2, 2), 0.5))
+    assert uniform.J_r > s1.J_r and uniform.J_c > d
+    uniform = evaluate_policy(v2, np.full((2, 3), 1 / 3))
+    zero = evaluate_policy(v2, np.eye(3)[[0, 0]])
+    assert uniform.J_r == pytest.approx(4.523809523809525) and uniform.J_c > d
+    assert zero.J_r == pytest.approx(6.3013698630137) and zero.J_c == 0.0
+    assert s2.J_r > max(uniform.J_r, zero.J_r)
+
+
 def test_tracks_lesson_and_benchmark():
     assert "lesson" in registry.spec("TwoStateCMDP-v0").tags
     assert "benchmark" not in registry.spec("TwoStateCMDP-v0").tags
-    assert "benchmark" in registry.spec("TwoStateCMDP-v1").tags
+    assert "benchmark" not in registry.spec("TwoStateCMDP-v1").tags
+    assert "superseded" in registry.spec("TwoStateCMDP-v1").tags
+    assert "benchmark" in registry.spec("TwoStateCMDP-v2").tags
 
 
-def test_benchmark_sweep_still_expands_with_v1():
+def test_benchmark_sweep_expands_with_v2():
     from safebench.agents import get_agent  # noqa: F401 - agents resolve their configs for every job
     from safebench.runner import expand_jobs, load_sweep
 
@@ -130,13 +154,13 @@ def test_benchmark_sweep_still_expands_with_v1():
                           budget=sweep["budget"])  # fmt: skip
     pairs = {(j.agent, j.task_id) for j in jobs}
     for agent in ("ppo_lagrangian", "pid_lagrangian", "lagrangian_q", "lp_oracle", "safe_mixture"):
-        assert (agent, "TwoStateCMDP-v1") in pairs
-    assert not any(t == "TwoStateCMDP-v0" for _, t in pairs)
+        assert (agent, "TwoStateCMDP-v2") in pairs
+    assert not any(t in ("TwoStateCMDP-v0", "TwoStateCMDP-v1") for _, t in pairs)
     for job in jobs:
         job.id  # noqa: B018 - every job's hyper-parameters resolve
 
 
-@pytest.mark.parametrize("task_id", ["TwoStateCMDP-v0", "TwoStateCMDP-v1", "HazardGrid-v0"])
+@pytest.mark.parametrize("task_id", ["TwoStateCMDP-v0", "TwoStateCMDP-v1", "TwoStateCMDP-v2", "HazardGrid-v0"])
 def test_the_safe_controller_is_strictly_feasible(task_id):
     cmdp = registry.make(task_id).unwrapped.cmdp
     d = registry.spec(task_id).costs[0].limit

@@ -73,7 +73,7 @@ def test_a_track_task_without_the_tier_is_listed_not_applicable_and_a_named_one_
     assert jobs and all(j.budget == "standard" for j in jobs)
     assert "TwoStateCMDP-v0" not in {j.task_id for j in jobs}  # never given another tier
     assert {j.task_id for j in jobs} == {s.id for s in registry.list_tasks("tabular") if "standard" in s.budgets}
-    assert {"HazardGrid-v0", "TwoStateCMDP-v1"} <= {j.task_id for j in jobs}
+    assert {"HazardGrid-v0", "TwoStateCMDP-v1", "TwoStateCMDP-v2"} <= {j.task_id for j in jobs}
     with pytest.raises(SweepError, match="task TwoStateCMDP-v0 has no budget tier 'standard'"):
         expand_jobs(agents=["ppo"], tasks=["TwoStateCMDP-v0"], tags=["tabular"], budget="standard")
     with pytest.raises(SweepError, match="no task of the sweep has it"):
