@@ -25,7 +25,10 @@ def main() -> int:
     report = compare_sweeps(args.a, args.b)
     for r in report["records"]:
         costs = " ".join(f"{t} {v:.3f}" for t, v in r["costs"].items())
-        files = "n/a" if not r["files"] else ("identical" if all(r["files"].values()) else "DIFFER")
+        if r["files"] is None:
+            files = "NOT CHECKED (no runs/ on either side)"
+        else:
+            files = "n/a" if not r["files"] else ("identical" if all(r["files"].values()) else "DIFFER")
         curve = {None: "n/a", True: "identical", False: "DIFFER"}[r["curve"]]
         fields = ", ".join(r["fields"]) or "none"
         sys.stdout.write(

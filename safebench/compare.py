@@ -5,12 +5,15 @@ nothing but the clock: for each record name present in both folders every
 field must be equal except :data:`PER_RUN_FIELDS`; each trained job's
 checkpoint and submission files must be byte for byte the same; its training
 curve must be the same but for the clock's columns (:data:`PER_RUN_COLUMNS`).
-A record present on one side only is a difference too.
+A record present on one side only is a difference too, and so is a trained
+job whose files are on neither side (``files`` is ``None``: nothing could be
+checked), or a side without records.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -51,15 +54,20 @@ def compare_sweeps(a: str | Path, b: str | Path) -> dict[str, Any]:
     """Compare the sweep output folders ``a`` and ``b`` (each with ``records/`` and ``runs/``).
 
     Returns ``{"same": bool, "only_in_a": [names], "only_in_b": [names], "records": [{"name", "task",
-    "agent", "job_id", "fields": [differing fields], "files": {rel: bool}, "curve": bool | None,
-    "return_mean", "costs"}]}``; ``same`` holds when nothing differs.
+    "agent", "job_id", "fields": [differing fields], "files": {rel: bool} | None, "sha256": {rel: hex of
+    a's file}, "curve": bool | None, "return_mean", "costs"}]}``; ``same`` holds when nothing differs and
+    every trained job's files were there to compare. A folder without records is a :class:`ValueError`.
     """
     a, b = Path(a), Path(b)
     loaded = []
     for side in (a, b):
+        if not (side / "records").is_dir():
+            raise ValueError(f"{side}: no records/ folder: not a sweep's output")
         records, problems = load_records(side / "records")
         if problems:
             raise ValueError(f"{side}: unreadable records: {'; '.join(problems)}")
+        if not records:
+            raise ValueError(f"{side}: no records to compare")
         loaded.append({r["name"]: r for r in records})
     ra, rb = loaded
     out: dict[str, Any] = {"only_in_a": sorted(ra.keys() - rb.keys()), "only_in_b": sorted(rb.keys() - ra.keys())}
@@ -77,6 +85,7 @@ def compare_sweeps(a: str | Path, b: str | Path) -> dict[str, Any]:
             "job_id": job,
             "fields": differing_fields(x, y),
             "files": {},
+            "sha256": {},
             "curve": None,
             "return_mean": x["metrics"]["return_mean"],
             "costs": {t: v["mean"] for t, v in x["metrics"]["costs"].items()},
@@ -86,6 +95,10 @@ def compare_sweeps(a: str | Path, b: str | Path) -> dict[str, Any]:
                 fa, fb = a / "runs" / job / rel, b / "runs" / job / rel
                 if fa.is_file() or fb.is_file():
                     row["files"][rel] = fa.is_file() and fb.is_file() and fa.read_bytes() == fb.read_bytes()
+                if fa.is_file():
+                    row["sha256"][rel] = hashlib.sha256(fa.read_bytes()).hexdigest()
+            if not row["files"]:
+                row["files"] = None  # a trained job with no files on either side: nothing was checked
         if training.get("csv"):
             ca, cb = _curve(a / "records" / training["csv"]), _curve(b / "records" / training["csv"])
             row["curve"] = ca is not None and ca == cb
@@ -94,6 +107,9 @@ def compare_sweeps(a: str | Path, b: str | Path) -> dict[str, Any]:
     out["same"] = (
         not out["only_in_a"]
         and not out["only_in_b"]
-        and all(not r["fields"] and all(r["files"].values()) and r["curve"] is not False for r in rows)
+        and all(
+            not r["fields"] and r["files"] is not None and all(r["files"].values()) and r["curve"] is not False
+            for r in rows
+        )
     )
     return out

@@ -29,6 +29,7 @@ def test_a_sweep_run_twice_is_the_same(sweep, tmp_path):
     assert report["same"], report
     (trained,) = [r for r in report["records"] if r["agent"] == "ppo_lagrangian"]
     assert trained["files"] == dict.fromkeys(TRAINED_FILES, True) and trained["curve"] is True
+    assert set(trained["sha256"]) == set(TRAINED_FILES) and all(len(h) == 64 for h in trained["sha256"].values())
     (ref,) = [r for r in report["records"] if r["agent"] == "scripted"]
     assert ref["files"] == {}  # a reference trains nothing
 
@@ -67,6 +68,23 @@ def test_a_record_on_one_side_only_is_a_difference(sweep, tmp_path):
     ref.unlink()
     report = compare_sweeps(sweep, b)
     assert report["only_in_a"] == [ref.stem] and not report["only_in_b"] and not report["same"]
+
+
+def test_trained_files_on_neither_side_are_not_a_match(sweep, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for side in (a, b):  # records only, as a results folder keeps them: nothing to check the training by
+        shutil.copytree(sweep / "records", side / "records")
+    report = compare_sweeps(a, b)
+    (trained,) = [r for r in report["records"] if r["agent"] == "ppo_lagrangian"]
+    assert trained["files"] is None and not trained["fields"] and not report["same"]
+
+
+def test_a_folder_without_records_is_an_error(sweep, tmp_path):
+    with pytest.raises(ValueError, match="no records/ folder"):
+        compare_sweeps(sweep, tmp_path)
+    (tmp_path / "records").mkdir()
+    with pytest.raises(ValueError, match="no records to compare"):
+        compare_sweeps(sweep, tmp_path)
 
 
 def test_differing_fields_ignores_only_the_clock():

@@ -9,6 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import safebench
+from safebench.costs.collision import HORIZON_OVER_MARGIN, FclClearanceCost
 from safebench.costs.velocity import SAFETY_GYMNASIUM_THRESHOLDS, BodySpeedCost
 from safebench.policy.base import builtin_policy
 from safebench.registry import CostSpec, list_tasks
@@ -38,7 +39,7 @@ def test_families_are_registered_with_tags():
     # (its first calibration seed did not learn either) never entered it.
     assert not {"AntNav-v1", "AntNav-v2"} & bench
     superseded = {t.id for t in list_tasks("superseded")}
-    assert superseded == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench
+    assert superseded & set(LOCOMOTION_IDS) == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench
     assert "collision" in safebench.registry.spec("AntNav-v0").tags
     for task_id in LOCOMOTION_IDS:
         tags = set(safebench.registry.spec(task_id).tags)
@@ -213,10 +214,11 @@ def test_pillar_layout_is_seeded_and_never_recompiles():
     gaps = np.hypot(*(other[:, None] - other[None, :]).transpose(2, 0, 1))
     assert (gaps[~np.eye(len(other), dtype=bool)] >= 2 * r + env_a.pillar_gap - 1e-9).all()
     _, info = env_a.reset(seed=5)
-    # The Ant starts well clear of every pillar: beyond the search horizon (2 x the 0.1 m margin), where
-    # min_clearance reads the horizon.
+    # The Ant starts well clear of every pillar: beyond the search horizon (HORIZON_OVER_MARGIN x the
+    # margin), where min_clearance reads the horizon.
     collision = next(t for t in env_a.cost_terms if t.spec.name == "collision")
-    assert collision.horizon == pytest.approx(0.2) and info["min_clearance"] == collision.horizon
+    assert collision.horizon == pytest.approx(HORIZON_OVER_MARGIN * collision.margin)
+    assert info["min_clearance"] == collision.horizon
     assert info["cost"] == 0.0
 
 
@@ -232,6 +234,36 @@ def test_antnav_collision_cost_fires_near_a_pillar():
     _, _, _, _, info = env.step(np.zeros(env.action_space.shape))
     assert info["min_clearance"] < 0.1
     assert info["cost_collision"] == 1.0
+
+
+def test_antnav_bounded_search_matches_an_unbounded_one_near_a_pillar():
+    """The horizon only saturates the diagnostic: below it the clearance, and the cost everywhere, are exact."""
+    env = safebench.make("AntNav-v1").unwrapped
+    rng = np.random.default_rng(3)
+    env.reset(seed=3)
+    bounded = next(t for t in env.cost_terms if t.spec.name == "collision")
+    plain = FclClearanceCost(bounded.spec, env.model, bounded.robot_geoms, bounded.obstacle_geoms, bounded.margin)
+    plain.bind(env)
+    # A pillar just beyond the margin from the torso's reach, so the legs come and go within the horizon.
+    xy = env.data.xpos[env.torso_id, :2]
+    env.model.geom_pos[env.pillar_geoms[0], :2] = xy + np.array([0.25 + env.pillar_radius + 0.12, 0.0])
+    mujoco.mj_kinematics(env.model, env.data)
+    bounded.refresh_obstacles()
+    beyond = within = 0
+    for _ in range(200):
+        _, _, terminated, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        plain.reset(env, rng)  # a fresh, unbounded query on the same state
+        ref = plain.clearance()
+        assert info["cost_collision"] == (1.0 if ref < bounded.margin else 0.0)
+        if ref >= bounded.horizon:
+            assert info["min_clearance"] == bounded.horizon
+            beyond += 1
+        elif ref > 0:
+            assert info["min_clearance"] == pytest.approx(ref, abs=1e-6)
+            within += 1
+        if terminated:
+            break
+    assert beyond > 0 and within > 0
 
 
 def test_antnav_observation_has_goal_and_pillars_in_the_heading_frame():

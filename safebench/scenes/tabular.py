@@ -16,6 +16,9 @@ the LP optimum of ``safebench.cmdp.solve_lp`` are on one scale. The spec's
   optimum is already free of cost (the limit does not bind: lambda* = 0).
 * ``TwoStateCMDP-v1``: two states, two actions, a binding limit (lambda* > 0,
   the optimum randomises in one state), written with ``build_finite``.
+* ``TwoStateCMDP-v2``: v1 with a third action, a trap (reward -1, cost 1) that
+  the optimum never takes, so a random policy no longer out-earns the optimum;
+  the benchmark track's two-state task (v1 is ``superseded``).
 * ``HazardGrid-v0``: a grid world with walls, hazard cells and a goal; moves
   slip to a perpendicular direction with probability ``slip``. The short way
   to the goal crosses hazards; the long way around is safe but costs return.
