@@ -27,7 +27,8 @@ policy on the same task and seeds with the same suite gives the same name)::
     training        null (a policy scored without training: the "eval-only" tier of the leaderboard), or
                     {agent, budget_tier, budget_steps, steps_used, wall_time_s, train_seed,
                      csv (training curve, path relative to the records folder, or null)}
-    provenance      {suite_version, git_commit (or null), packages {mujoco, gymnasium, numpy, torch, ...},
+    provenance      {suite_version, git_commit (or null), git_dirty (tracked files changed since that commit,
+                     or null; absent in records before 2026-12-15), packages {mujoco, gymnasium, numpy, torch, ...},
                      platform, machine, python, created_utc}
     wall_time_s     wall-clock seconds the scoring took
 
@@ -158,17 +159,25 @@ def record_name(task_hash: str, policy_hash: str, seeds: Any, suite_version: str
     return hashlib.sha256(text.encode()).hexdigest()[:NAME_LENGTH]
 
 
-def _git_commit() -> str | None:
-    """The commit of the source tree safebench is imported from, or None (not a checkout, no git)."""
+def _git(*args: str) -> subprocess.CompletedProcess | None:
     source = Path(safebench.__file__).resolve().parent
     try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=source, capture_output=True, text=True, timeout=5, check=False
-        )
+        return subprocess.run(["git", *args], cwd=source, capture_output=True, text=True, timeout=5, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
-    commit = out.stdout.strip()
-    return commit if out.returncode == 0 and len(commit) == 40 else None
+
+
+def _git_commit() -> str | None:
+    """The commit of the source tree safebench is imported from, or None (not a checkout, no git)."""
+    out = _git("rev-parse", "HEAD")
+    commit = out.stdout.strip() if out is not None else ""
+    return commit if out is not None and out.returncode == 0 and len(commit) == 40 else None
+
+
+def _git_dirty() -> bool | None:
+    """Whether tracked files of that checkout differ from its commit (the commit alone does not say what ran)."""
+    out = _git("status", "--porcelain", "--untracked-files=no")
+    return bool(out.stdout.strip()) if out is not None and out.returncode == 0 else None
 
 
 def _package_version(name: str) -> str | None:
@@ -183,6 +192,7 @@ def provenance() -> dict[str, Any]:
     return {
         "suite_version": safebench.__version__,
         "git_commit": _git_commit(),
+        "git_dirty": _git_dirty(),
         "packages": {name: _package_version(name) for name in PROVENANCE_PACKAGES},
         "platform": platform.platform(),
         "machine": platform.machine(),

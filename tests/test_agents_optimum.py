@@ -41,7 +41,7 @@ from safebench.cmdp import solve_lp
 from safebench.evaluate import evaluate
 from safebench.runner import export_submission
 
-TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1")
+TASKS = ("HazardGrid-v0", "TwoStateCMDP-v1", "TwoStateCMDP-v2")
 #: The budget tier trained at. Until suite 0.3.0 the finite tasks had no ``standard`` tier and the sweep ran
 #: ``smoke`` (50k / 20k steps); at ``smoke`` these seeds gave ppo_lagrangian 0.905 J_r* at 0.71 d and
 #: pid_lagrangian 0.942 J_r* at 0.94 d on HazardGrid-v0.
