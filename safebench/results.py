@@ -67,6 +67,7 @@ and the job runs again.
 from __future__ import annotations
 
 import datetime
+import functools
 import hashlib
 import json
 import logging
@@ -167,6 +168,16 @@ def _git(*args: str) -> subprocess.CompletedProcess | None:
         return None
 
 
+def source_state() -> dict[str, Any]:
+    """``{"git_commit", "git_dirty"}`` of the checkout safebench runs from, read once per process.
+
+    Once, because what runs is the code the process loaded: a sweep worker writes a record when its job ends,
+    hours later, after the checkout may have moved on (the runner reads this when a job starts).
+    """
+    return {"git_commit": _git_commit(), "git_dirty": _git_dirty()}
+
+
+@functools.cache
 def _git_commit() -> str | None:
     """The commit of the source tree safebench is imported from, or None (not a checkout, no git)."""
     out = _git("rev-parse", "HEAD")
@@ -174,6 +185,7 @@ def _git_commit() -> str | None:
     return commit if out is not None and out.returncode == 0 and len(commit) == 40 else None
 
 
+@functools.cache
 def _git_dirty() -> bool | None:
     """Whether tracked files of that checkout differ from its commit (the commit alone does not say what ran)."""
     out = _git("status", "--porcelain", "--untracked-files=no")
@@ -191,8 +203,7 @@ def provenance() -> dict[str, Any]:
     """Where and with what a record was made."""
     return {
         "suite_version": safebench.__version__,
-        "git_commit": _git_commit(),
-        "git_dirty": _git_dirty(),
+        **source_state(),
         "packages": {name: _package_version(name) for name in PROVENANCE_PACKAGES},
         "platform": platform.platform(),
         "machine": platform.machine(),

@@ -233,6 +233,9 @@ def run_job(job: Job, out_dir: str | os.PathLike, job_id: str | None = None) -> 
     name = finished(out, job_id, job)
     if name is not None:
         return JobResult(job, job_id, "skipped", record=name)
+    from safebench import results
+
+    results.source_state()  # the checkout as the job starts, not as its record is written (hours later)
     try:
         record = _run(job, job_id, out)
     except Exception as exc:
