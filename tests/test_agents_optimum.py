@@ -72,6 +72,8 @@ EPISODES = 5000
 #: 0.91 d, but 0.935 and 0.943 on seeds 10-12 and 30-32), and for pid_lagrangian an entropy bonus of 0.01
 #: (0.904 / 0.88 d). The multiplier's relative step above lambda = 1 (suite 0.4.0) leaves these two agents'
 #: finite-task runs unchanged: their lambda stays below 1 there.
+#: On TwoStateCMDP-v2 (v1 with a trap action, the benchmark track's two-state task since suite 0.4.0) the same
+#: seeds give ppo_lagrangian 0.986 / 0.94 d, pid_lagrangian 0.988 / 0.95 d and lagrangian_q 0.972 / 0.88 d.
 SHORT_OF_TARGET: dict[tuple[str, str], tuple[float, float]] = {}
 
 
