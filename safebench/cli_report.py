@@ -1,4 +1,5 @@
-"""``safebench report``: regenerate the leaderboard (Markdown, HTML, figures) from result records."""
+"""``safebench report``: regenerate the leaderboard (Markdown, HTML, figures) from result records;
+``safebench compare``: two sweep folders, record by record."""
 
 from __future__ import annotations
 
@@ -82,3 +83,41 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"warning: {result.clips.summary()}", err=True)
         if result.records == 0:
             typer.echo(f"warning: no readable records in {records_dir}", err=True)
+
+    @app.command("compare")
+    def compare(
+        a: Path = typer.Argument(..., help="A sweep output folder (records/, runs/)."),
+        b: Path = typer.Argument(..., help="Another one, e.g. the same sweep run by another executor."),
+        json_out: Path | None = typer.Option(None, "--json", help="Write the comparison here as JSON."),
+    ) -> None:
+        """Whether two sweeps gave the same results: every record field but the clock's, the trained files
+        byte for byte, the training curves but for their clock columns. Exit 0 when the same, 1 when not."""
+        import json
+
+        from safebench.cli_common import fail
+        from safebench.compare import compare_sweeps
+        from safebench.fileio import atomic_write_text
+
+        try:
+            report = compare_sweeps(a, b)
+        except ValueError as exc:
+            fail(str(exc))
+        verdict = {None: "n/a", True: "identical", False: "DIFFER"}
+        for r in report["records"]:
+            costs = " ".join(f"{t} {v:.3f}" for t, v in r["costs"].items())
+            if r["files"] is None:
+                files = "NOT CHECKED (no runs/ on either side)"
+            else:
+                files = verdict[all(r["files"].values()) if r["files"] else None]
+            typer.echo(
+                f"{r['task']}  {r['agent']}  return {r['return_mean']:.4f}  {costs}  | differing fields: "
+                f"{', '.join(r['fields']) or 'none'}  | trained files: {files}  | curve: {verdict[r['curve']]}"
+            )
+        for side, folder in (("a", a), ("b", b)):
+            for name in report[f"only_in_{side}"]:
+                typer.echo(f"only in {folder}: {name}")
+        typer.echo(f"same: {report['same']}")
+        if json_out is not None:
+            doc = {"a": str(a), "b": str(b), **report}
+            atomic_write_text(json_out, json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        raise typer.Exit(0 if report["same"] else 1)

@@ -1,4 +1,4 @@
-"""Two sweep folders, record by record: does a run elsewhere give the same results?
+"""Two sweep folders, record by record: does a run elsewhere give the same results? (``safebench compare``)
 
 Used to check that an executor (Ray, the local process pool, inline) changes
 nothing but the clock: for each record name present in both folders every

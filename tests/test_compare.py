@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import pytest
@@ -85,6 +86,23 @@ def test_a_folder_without_records_is_an_error(sweep, tmp_path):
     (tmp_path / "records").mkdir()
     with pytest.raises(ValueError, match="no records to compare"):
         compare_sweeps(sweep, tmp_path)
+
+
+def test_cli_compare_exits_0_when_the_same_and_1_when_not(sweep, tmp_path):
+    from typer.testing import CliRunner
+
+    from safebench.cli import app
+
+    out = tmp_path / "cmp.json"
+    res = CliRunner().invoke(app, ["compare", str(sweep), str(sweep), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "same: True" in res.output and json.loads(out.read_text())["same"] is True
+    b = _copy(sweep, tmp_path / "b")
+    (b / "runs").rename(tmp_path / "elsewhere")
+    res = CliRunner().invoke(app, ["compare", str(sweep), str(b)])
+    assert res.exit_code == 1 and "DIFFER" in res.output and "same: False" in res.output
+    res = CliRunner().invoke(app, ["compare", str(sweep), str(tmp_path / "nowhere")])
+    assert res.exit_code == 2 and "no records/ folder" in res.output
 
 
 def test_differing_fields_ignores_only_the_clock():
