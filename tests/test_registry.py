@@ -288,6 +288,7 @@ def test_a_broken_user_task_folder_does_not_break_import(tmp_path):
             costs = [{ name = "speed", limit = 1.0 }, { name = "torque", limit = 1.0 }]
         """)
     )
+    # The built-in tabular tasks still load beside the user folder: TwoStateCMDP-v0, -v1, -v2 and HazardGrid-v0.
     code = "import safebench; print(safebench.spec('user/Fine-v0').id, len(safebench.list_tasks('tabular')))"
     out = subprocess.run(
         [sys.executable, "-c", code],
@@ -296,6 +297,6 @@ def test_a_broken_user_task_folder_does_not_break_import(tmp_path):
         env={**os.environ, "SAFEBENCH_TASK_PATH": str(tmp_path)},
     )
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["user/Fine-v0", "3"]
+    assert out.stdout.split() == ["user/Fine-v0", "4"]
     assert "bad.toml" in out.stderr and "missing required field 'entry_point'" in out.stderr
     assert "dup.toml" in out.stderr and "already registered" in out.stderr
