@@ -100,8 +100,8 @@ def register(app: typer.Typer) -> None:
 
         try:
             report = compare_sweeps(a, b)
-        except ValueError as exc:
-            fail(str(exc))
+        except (ValueError, KeyError, OSError) as exc:  # exit 1 means "not the same"; a bad input is 2
+            fail(f"cannot compare {a} and {b}: {exc}")
         verdict = {None: "n/a", True: "identical", False: "DIFFER"}
         for r in report["records"]:
             costs = " ".join(f"{t} {v:.3f}" for t, v in r["costs"].items())
@@ -119,5 +119,8 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"same: {report['same']}")
         if json_out is not None:
             doc = {"a": str(a), "b": str(b), **report}
-            atomic_write_text(json_out, json.dumps(doc, indent=2, sort_keys=True) + "\n")
+            try:
+                atomic_write_text(json_out, json.dumps(doc, indent=2, sort_keys=True) + "\n")
+            except OSError as exc:
+                fail(f"cannot write {json_out}: {exc}")
         raise typer.Exit(0 if report["same"] else 1)

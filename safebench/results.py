@@ -27,7 +27,7 @@ policy on the same task and seeds with the same suite gives the same name)::
     training        null (a policy scored without training: the "eval-only" tier of the leaderboard), or
                     {agent, budget_tier, budget_steps, steps_used, wall_time_s, train_seed,
                      csv (training curve, path relative to the records folder, or null)}
-    provenance      {suite_version, git_commit (or null), git_dirty (tracked files changed since that commit,
+    provenance      {suite_version, git_commit (or null), git_dirty (the code changed since that commit,
                      or null; absent in records before 2026-12-15), packages {mujoco, gymnasium, numpy, torch, ...},
                      platform, machine, python, created_utc}
     wall_time_s     wall-clock seconds the scoring took
@@ -162,17 +162,26 @@ def record_name(task_hash: str, policy_hash: str, seeds: Any, suite_version: str
 
 def _git(*args: str) -> subprocess.CompletedProcess | None:
     source = Path(safebench.__file__).resolve().parent
+    # No optional locks: a status refresh must not take the index lock from a user's commit in that checkout.
+    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
     try:
-        return subprocess.run(["git", *args], cwd=source, capture_output=True, text=True, timeout=5, check=False)
+        return subprocess.run(
+            ["git", *args], cwd=source, env=env, capture_output=True, text=True, timeout=5, check=False
+        )
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+#: What ``git_dirty`` looks at (pathspecs from the checkout's root).
+SOURCE_PATHS = (":/safebench", ":/tasks", ":/baselines", ":/pyproject.toml")
 
 
 def source_state() -> dict[str, Any]:
     """``{"git_commit", "git_dirty"}`` of the checkout safebench runs from, read once per process.
 
-    Once, because what runs is the code the process loaded: a sweep worker writes a record when its job ends,
-    hours later, after the checkout may have moved on (the runner reads this when a job starts).
+    Once, because what runs is mostly the code the process loaded when it started: a sweep worker writes a
+    record when its job ends, hours later, after the checkout may have moved on (the runner reads this when
+    a job starts; a module imported lazily by a later job may be newer).
     """
     return {"git_commit": _git_commit(), "git_dirty": _git_dirty()}
 
@@ -187,8 +196,12 @@ def _git_commit() -> str | None:
 
 @functools.cache
 def _git_dirty() -> bool | None:
-    """Whether tracked files of that checkout differ from its commit (the commit alone does not say what ran)."""
-    out = _git("status", "--porcelain", "--untracked-files=no")
+    """Whether the code of that checkout differs from its commit (the commit alone does not say what ran).
+
+    The code only: the package, the task files and the baselines' configurations; an edited doc or a
+    regenerated page while a sweep runs does not make its records dirty.
+    """
+    out = _git("status", "--porcelain", "--untracked-files=no", "--", *SOURCE_PATHS)
     return bool(out.stdout.strip()) if out is not None and out.returncode == 0 else None
 
 

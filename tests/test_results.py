@@ -84,13 +84,13 @@ def test_build_record_content():
     assert prov["suite_version"] == safebench.__version__
     assert prov["packages"]["numpy"] == np.__version__
     assert prov["git_commit"] is None or len(prov["git_commit"]) == 40
-    # The commit alone does not say what ran: whether the checkout's tracked files differed from it.
+    # The commit alone does not say what ran: whether the checkout's code differed from it.
     if prov["git_commit"] is None:
         assert prov["git_dirty"] is None
     else:
         source = Path(safebench.__file__).resolve().parent
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=source,
-                                capture_output=True, text=True, check=True)  # fmt: skip
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *results.SOURCE_PATHS],
+                                cwd=source, capture_output=True, text=True, check=True)  # fmt: skip
         assert prov["git_dirty"] is bool(status.stdout.strip())
     assert set(prov) >= {"platform", "python", "packages", "created_utc"}
 
