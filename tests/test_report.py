@@ -545,3 +545,13 @@ def test_a_task_table_states_its_compute_and_where_it_ran(tmp_path):
     expected = f"compute: {8 / 3600:.2g} core-hours of training and scoring in its entries' records, on {platform.platform()}"
     assert expected in md
     assert "compute: " in (tmp_path / "out" / "index.html").read_text()
+
+
+@pytest.mark.parametrize(
+    "value, text",
+    [(2.43e-16, "0.00"), (-3.5e-17, "0.00"), (0.0, "0.00"), (4.2e-6, "4.20e-06"), (0.0123, "0.012"), (-1227.43, "-1227.4")],
+)
+def test_rounding_noise_prints_as_zero_and_small_measurements_do_not(value, text):
+    from safebench.report.render import fmt
+
+    assert fmt(value) == text

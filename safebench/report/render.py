@@ -94,8 +94,10 @@ def fmt(x: float | None) -> str:
         return f"{x:.3g}"
     if a >= 100:
         return f"{x:.1f}"
-    if a >= 1 or a == 0:
-        return f"{x:.2f}"
+    # Below 1e-12 is the rounding of sums that cancel (a reference normalised against itself gives ~1e-16),
+    # not a measurement: no return, cost or score in the suite is that small, so it prints as zero.
+    if a >= 1 or a < 1e-12:
+        return f"{x:.2f}" if a >= 1 else "0.00"
     if a >= 0.001:
         return f"{x:.3f}"
     return f"{x:.2e}"
