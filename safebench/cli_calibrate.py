@@ -30,6 +30,12 @@ def calibrate_cmd(
     executor: str = typer.Option("inline", "--executor", help="inline, local (one job per core) or ray."),
     workers: int = typer.Option(None, "--workers", help="Parallel jobs for local / ray."),
     cards_dir: Path = typer.Option(None, "--cards", help="Card folder (default: the built-in tasks/cards)."),
+    dry_run: bool = typer.Option(
+        False,
+        "--dry-run",
+        help="Run nothing and write no card: list each reference job as done (its record is in --out, reused) "
+        "or to run, with the core-hours it needs at the training rate of --out's records.",
+    ),
 ) -> None:
     """Run random, zero, scripted, lp and unconstrained ppo on a task and write their references into its card.
 
@@ -44,6 +50,9 @@ def calibrate_cmd(
         names = [n.strip() for n in references.split(",") if n.strip()] if references else None
         ex = make_executor(executor, workers)
         out = out or Path("runs/calibrate") / task_id.replace("/", "__")
+        if dry_run:
+            _dry_run(task_id, names, budget, list(range(seeds)), out)
+            return
         result = calibrate(
             task_id,
             references=names,
@@ -68,6 +77,19 @@ def calibrate_cmd(
     console.print(f"card: {result.card_path}")
     if result.failed:
         raise typer.Exit(1)
+
+
+def _dry_run(task_id: str, names: list[str] | None, budget: str, seeds: list[int], out: Path) -> None:
+    from safebench.calibrate import OPT_IN, available_references, calibration_jobs
+    from safebench.plan import describe, plan_sweep, summary
+    from safebench.registry import spec
+
+    names = names if names is not None else [n for n in available_references(spec(task_id)) if n not in OPT_IN]
+    jobs = calibration_jobs(task_id, names, budget, seeds)
+    planned = plan_sweep([job for group in jobs.values() for job in group], out)
+    for p in planned:
+        typer.echo(describe(p))
+    typer.echo(summary(planned))
 
 
 def register(app: typer.Typer) -> None:

@@ -251,6 +251,15 @@ def sweep_cmd(
     task: list[str] = typer.Option([], "--task", help="Only these tasks (repeatable; overrides the file)."),
     tag: list[str] = typer.Option([], "--tag", help="Only tasks with these tags (repeatable; overrides the file)."),
     workers: int = typer.Option(None, "--workers", help="Parallel jobs (default: the number of cores)."),
+    dry_run: bool = typer.Option(
+        False,
+        "--dry-run",
+        help="Run nothing: list each job as done or to run, with its env steps and the core-hours it needs at "
+        "the training rate of this folder's records (and --rates folders') of the same task and agent.",
+    ),
+    rates: list[Path] = typer.Option(
+        [], "--rates", help="With --dry-run: more records folders to measure training rates from (repeatable)."
+    ),
 ) -> None:
     """Run every (task, agent or policy, seed) job of a sweep; finished jobs are skipped (resume by re-running)."""
     from rich.live import Live
@@ -292,6 +301,16 @@ def sweep_cmd(
         _fail(str(exc))
     for pair in unsupported:
         console.print(f"[dim]{escape(f'not applicable: {pair}')}[/dim]")
+    if rates and not dry_run:
+        _fail("--rates goes with --dry-run (it only estimates what a sweep would cost)")
+    if dry_run:
+        from safebench.plan import describe, plan_sweep, summary
+
+        planned = plan_sweep(jobs, out, rates)
+        for p in planned:
+            typer.echo(describe(p))
+        typer.echo(summary(planned))
+        return
     counts = {"done": 0, "skipped": 0, "running": 0, "failed": 0}
     started: set[int] = set()
     total = len(jobs)
