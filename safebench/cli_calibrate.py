@@ -50,6 +50,8 @@ def calibrate_cmd(
         names = [n.strip() for n in references.split(",") if n.strip()] if references else None
         ex = make_executor(executor, workers)
         out = out or Path("runs/calibrate") / task_id.replace("/", "__")
+        if out.exists() and not out.is_dir():
+            _fail(f"--out {out} is a file; a calibration writes into a folder (records/, runs/, jobs/)")
         if dry_run:
             _dry_run(task_id, names, budget, list(range(seeds)), out)
             return
@@ -81,15 +83,12 @@ def calibrate_cmd(
 
 def _dry_run(task_id: str, names: list[str] | None, budget: str, seeds: list[int], out: Path) -> None:
     from safebench.calibrate import OPT_IN, available_references, calibration_jobs
-    from safebench.plan import describe, plan_sweep, summary
+    from safebench.cli_common import print_plan
     from safebench.registry import spec
 
     names = names if names is not None else [n for n in available_references(spec(task_id)) if n not in OPT_IN]
     jobs = calibration_jobs(task_id, names, budget, seeds)
-    planned = plan_sweep([job for group in jobs.values() for job in group], out)
-    for p in planned:
-        typer.echo(describe(p))
-    typer.echo(summary(planned))
+    print_plan([job for group in jobs.values() for job in group], out)
 
 
 def register(app: typer.Typer) -> None:

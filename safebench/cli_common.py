@@ -1,4 +1,4 @@
-"""What the ``safebench`` sub-command modules share: one way to stop with a readable error."""
+"""What the ``safebench`` sub-command modules share: one way to stop with a readable error, the dry-run listing."""
 
 from __future__ import annotations
 
@@ -17,3 +17,16 @@ def fail(message: str, code: int = 2) -> NoReturn:
     """
     Console(stderr=True).print(f"[red]error:[/red] {escape(message)}", markup=True, highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+def print_plan(jobs, out_dir, rate_folders=()) -> None:
+    """A sweep's or calibration's dry run: one line per job, then the summary; an unreadable folder is one message."""
+    from safebench.plan import describe, plan_sweep, summary
+
+    try:
+        planned = plan_sweep(jobs, out_dir, rate_folders)
+    except OSError as exc:
+        fail(f"cannot read {exc.filename or out_dir}: {exc.strerror or exc}")
+    for p in planned:
+        typer.echo(describe(p))
+    typer.echo(summary(planned))

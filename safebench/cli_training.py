@@ -258,7 +258,12 @@ def sweep_cmd(
         "the training rate of this folder's records (and --rates folders') of the same task and agent.",
     ),
     rates: list[Path] = typer.Option(
-        [], "--rates", help="With --dry-run: more records folders to measure training rates from (repeatable)."
+        [],
+        "--rates",
+        exists=True,
+        file_okay=False,
+        help="With --dry-run: a records folder, sweep folder or folder of sweep folders (runs/calibrate) to "
+        "measure training rates from, beside --out's (repeatable).",
     ),
 ) -> None:
     """Run every (task, agent or policy, seed) job of a sweep; finished jobs are skipped (resume by re-running)."""
@@ -303,13 +308,12 @@ def sweep_cmd(
         console.print(f"[dim]{escape(f'not applicable: {pair}')}[/dim]")
     if rates and not dry_run:
         _fail("--rates goes with --dry-run (it only estimates what a sweep would cost)")
+    if out.exists() and not out.is_dir():
+        _fail(f"--out {out} is a file; a sweep writes into a folder (records/, runs/, jobs/)")
     if dry_run:
-        from safebench.plan import describe, plan_sweep, summary
+        from safebench.cli_common import print_plan
 
-        planned = plan_sweep(jobs, out, rates)
-        for p in planned:
-            typer.echo(describe(p))
-        typer.echo(summary(planned))
+        print_plan(jobs, out, rates)
         return
     counts = {"done": 0, "skipped": 0, "running": 0, "failed": 0}
     started: set[int] = set()

@@ -3,15 +3,17 @@
 A sweep resumes by skipping the jobs whose records exist (:mod:`safebench.runner`), so before a long
 run one wants to know which jobs are left and how many core-hours they need. :func:`plan_sweep`
 answers from the output folder alone: a job is *done* where :func:`runner.run_sweep` would skip it
-(its record is there and reads), and a job left to run trains its tier's full step budget (no job
-of the built-in tiers comes near its wall-clock cap, ``docs/compute.md``).
+(its record is there and reads), and a job left to run trains its tier's full step budget unless the
+tier's wall-clock cap stops it first. A seed-free agent (``lp_oracle``, ``random``, ``scripted``:
+:data:`safebench.agents.SEED_FREE`) samples no env steps, so its job is scored only.
 
-The cost of a job left to run is its steps divided by a **measured rate**: env steps per second of
-training over the finished trained records in the same folder for the same task and agent (any
-tier and seed: the rate is a property of the model and the agent, not of the budget). Records
-of other folders (a past run of the same tasks) can add to the rates. Where no
-such record exists the cost is unknown and is said to be, not guessed. Scoring time is left out;
-it is small beside training at the ``standard`` and ``full`` tiers (one to two minutes a job).
+The cost of a job left to run is ``min(steps / rate, wall-clock cap)``, the rate being **measured**:
+env steps per second of training over the finished trained records of the same task and agent, of
+the same tier where there are some (the rate changes with the tier: episodes get longer as agents
+learn), else of any tier. The records are the output folder's and those of the ``--rates`` folders
+(a past run of the same tasks). Where no such record exists the cost is unknown and is said to be,
+not guessed. Scoring time is left out; it is small beside training at the ``standard`` and ``full``
+tiers (one to two minutes a job).
 
 Unlike :func:`runner.finished`, nothing here writes: a missing marker is not restored and a
 corrupt record is not moved aside (the real run does both; the plan says the job would run).
@@ -25,7 +27,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from safebench import registry, results, runner
-from safebench.agents import get_agent
+from safebench.agents import SEED_FREE
 
 
 @dataclasses.dataclass
@@ -38,6 +40,8 @@ class PlannedJob:
     """Env steps it would train (0 when done or a policy job)."""
     seconds: float | None
     """Estimated core seconds of training at the measured rate; None when no rate is measured."""
+    capped: bool = False
+    """The tier's wall-clock cap, not the step budget, ends the job at the measured rate."""
 
 
 def _readable(records: Path, name: str) -> bool:
@@ -68,30 +72,43 @@ def finished_record(out_dir: Path, job_id: str, job: runner.Job) -> str | None:
     return next((n for n in dict.fromkeys(n for n in names if n) if _readable(records, n)), None)
 
 
-def measured_rates(folders: Iterable[str | Path]) -> dict[tuple[str, str], float]:
-    """Env steps per second of training, by (task id, agent), over the finished trained records of the folders.
+def _record_files(folder: Path) -> list[Path]:
+    """The records of a records folder, a sweep folder (``records/``) or a folder of sweep folders."""
+    if not folder.is_dir():
+        return []
+    if (folder / runner.RECORDS).is_dir():
+        folder = folder / runner.RECORDS
+    nested = sorted(p for p in folder.glob(f"*/{runner.RECORDS}") if p.is_dir())
+    files = results.record_files(folder)
+    for sub in nested:  # runs/calibrate/<task>/records
+        files += results.record_files(sub)
+    return files
 
-    A folder is a records folder or a sweep folder holding one (``records/``); one that does not exist
-    adds nothing.
+
+def measured_rates(folders: Iterable[str | Path]) -> dict[tuple[str, str, str | None], float]:
+    """Env steps per second of training over the finished trained records of the folders.
+
+    Keyed by (task id, agent, tier) and, pooled over the tiers, by (task id, agent, None).
     """
-    totals: dict[tuple[str, str], list[float]] = {}
+    totals: dict[tuple[str, str, str | None], list[float]] = {}
     paths: list[Path] = []
     for folder in map(Path, folders):
-        folder = folder / runner.RECORDS if (folder / runner.RECORDS).is_dir() else folder
-        paths += results.record_files(folder) if folder.is_dir() else []
+        paths += _record_files(folder)
     for path in dict.fromkeys(paths):
         try:
             rec = results.read_record(path)
         except results.RecordError:
             continue
         training = rec.get("training") or {}
-        steps, wall = training.get("steps_used", 0), training.get("wall_time_s", 0.0)
-        if not steps or not wall or rec.get("status") != "ok":
+        steps, wall = training.get("steps_used"), training.get("wall_time_s")
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in (steps, wall)):
             continue
-        acc = totals.setdefault((rec["task"]["id"], training.get("agent") or rec["policy"].get("agent")), [0.0, 0.0])
-        acc[0] += steps
-        acc[1] += wall
-    return {key: s / w for key, (s, w) in totals.items() if w > 0}
+        task, agent = rec["task"]["id"], training.get("agent") or rec["policy"].get("agent")
+        for key in ((task, agent, training.get("budget_tier")), (task, agent, None)):
+            acc = totals.setdefault(key, [0.0, 0.0])
+            acc[0] += steps
+            acc[1] += wall
+    return {key: s / w for key, (s, w) in totals.items()}
 
 
 def plan_sweep(
@@ -111,13 +128,22 @@ def plan_sweep(
             continue
         seen.add(job_id)
         name = finished_record(out, job_id, job)
-        steps = 0
-        if name is None and job.agent is not None and getattr(get_agent(job.agent), "TRAINS", True):
-            steps = registry.spec(job.task_id).budgets[job.budget].steps
-        rate = rates.get((job.task_id, job.agent)) if job.agent else None
-        seconds = 0.0 if not steps else (steps / rate if rate else None)
-        planned.append(PlannedJob(job, job_id, name, steps, seconds))
+        task = registry.spec(job.task_id)
+        budget = task.budgets[job.budget]
+        steps = budget.steps if name is None and job.agent is not None and job.agent not in SEED_FREE else 0
+        rate = rates.get((task.id, job.agent, job.budget)) or rates.get((task.id, job.agent, None))
+        seconds, capped = 0.0, False
+        if steps:
+            seconds = steps / rate if rate else None
+            if seconds is not None and seconds > budget.wall_clock_s:
+                seconds, capped = budget.wall_clock_s, True
+        planned.append(PlannedJob(job, job_id, name, steps, seconds, capped))
     return planned
+
+
+def hours(seconds: float) -> str:
+    h = seconds / 3600
+    return f"{h:,.0f}" if h >= 10 else f"{h:.2g}"
 
 
 def summary(planned: Sequence[PlannedJob]) -> str:
@@ -130,7 +156,7 @@ def summary(planned: Sequence[PlannedJob]) -> str:
         f"({len(trained)} to train, {sum(p.steps for p in trained):,} env steps)"
     )
     if known:
-        text += f"; about {sum(known) / 3600:.2g} core-hours of training for the {len(known)} with a measured rate"
+        text += f"; about {hours(sum(known))} core-hours of training for the {len(known)} with a measured rate"
     if len(known) < len(trained):
         text += f"; {len(trained) - len(known)} with no measured rate (no finished record of their task and agent)"
     return text + "."
@@ -142,5 +168,8 @@ def describe(p: PlannedJob) -> str:
         return f"done    {p.job.label}  record {p.record}"
     if not p.steps:
         return f"to run  {p.job.label}  (scored only)"
-    cost = f"about {p.seconds / 3600:.2g} core-hours" if p.seconds is not None else "no rate measured"
+    cost = f"about {hours(p.seconds)} core-hours" if p.seconds is not None else "no rate measured"
+    if p.capped:
+        cost += " (stopped by the tier's wall-clock cap at the measured rate)"
     return f"to run  {p.job.label}  {p.steps:,} env steps, {cost}"
+

@@ -102,8 +102,58 @@ def test_cli_dry_run_lists_jobs_and_creates_no_folder(swept, tmp_path):
     assert "core-hours of training for the 2 with a measured rate" in lines[-1]
     assert not fresh.exists()
     result = CliRunner().invoke(app, ["sweep", str(sweep), "--out", str(fresh), "--rates", str(out)])
-    assert result.exit_code != 0 and "--rates goes with --dry-run" in result.output
+    assert result.exit_code == 2 and "--rates goes with --dry-run" in result.output
+
+
+def test_cli_bad_folders_are_one_message(swept, tmp_path):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(f'[sweep]\nagents = ["lagrangian_q"]\ntasks = ["{TASK}"]\n')
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    for args in (["--out", str(a_file)], ["--out", str(a_file), "--dry-run"]):
+        result = CliRunner().invoke(app, ["sweep", str(sweep), *args])
+        assert result.exit_code == 2 and "is a file" in result.output, result.output
+    result = CliRunner().invoke(app, ["sweep", str(sweep), "--dry-run", "--rates", str(tmp_path / "typo")])
+    assert result.exit_code == 2 and "does not exist" in result.output, result.output
+
+
+def test_rates_by_tier_from_a_folder_of_sweep_folders_and_a_gym_id(swept, tmp_path):
+    import shutil
+
+    out, _ = swept
+    nested = tmp_path / "calibrate"
+    shutil.copytree(out, nested / TASK)  # the layout of runs/calibrate/<task>/records
+    fresh = tmp_path / "fresh"
+    jobs = [Job(f"safebench/{TASK}", agent="lagrangian_q", seed=1), Job(TASK, agent="lagrangian_q", seed=1, budget="small")]
+    smoke, small = plan_sweep(jobs, fresh, [nested])
+    assert smoke.seconds is not None and small.seconds is not None  # the Gym-form id finds its task's rate
+    # no record of the small tier: its rate is the pooled one, so the cost scales with its steps
+    budgets = registry.spec(TASK).budgets
+    assert small.seconds / smoke.seconds == pytest.approx(budgets["small"].steps / budgets["smoke"].steps)
     assert not fresh.exists()
+
+
+def test_seed_free_agents_are_scored_only_and_the_wall_clock_cap_bounds_a_job(swept, monkeypatch):
+    out, res = swept
+    (lp,) = plan_sweep([Job(TASK, agent="lp_oracle")], out)
+    assert lp.record is None and lp.steps == 0 and lp.seconds == 0.0  # it solves an LP: no env steps
+    from safebench import plan
+
+    monkeypatch.setattr(plan, "measured_rates", lambda folders: {(TASK, "lagrangian_q", None): 1e-3})
+    (slow,) = plan_sweep([Job(TASK, agent="lagrangian_q", seed=1)], out)
+    assert slow.capped and slow.seconds == registry.spec(TASK).budgets["smoke"].wall_clock_s
+    assert "wall-clock cap" in plan.describe(slow)
+
+
+def test_a_policy_job_with_only_a_pending_marker_is_done_as_the_sweep_finds_it(tmp_path):
+    job = Job(TASK, policy="zero")
+    (res,) = run_sweep([job], tmp_path, InlineExecutor())
+    marker = tmp_path / "jobs" / f"{res.job_id}.json"
+    marker.rename(tmp_path / "jobs" / f"{res.job_id}.pending.json")  # killed between record and marker
+    (p,) = plan_sweep([job], tmp_path)
+    assert p.record == res.record and not marker.exists()
+    (again,) = run_sweep([job], tmp_path, InlineExecutor())
+    assert again.status == "skipped" and again.record == p.record
 
 
 def test_calibrate_dry_run_lists_the_reference_jobs_and_writes_no_card(tmp_path):
