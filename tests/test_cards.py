@@ -206,3 +206,51 @@ def test_calibrate_end_to_end_and_resume(tmp_path):
     bad = CliRunner().invoke(app, ["calibrate", "HazardGrid-v0", "--references", "sripted", *args[-4:]])
     assert bad.exit_code == 2 and "sripted" in bad.output
     assert not (tmp_path / "cards" / "HazardGrid-v0.json").exists()
+
+
+def _committed_trained_records():
+    """Trained records of reports/records and reports/card-records/*/records, by (task hash, agent, tier)."""
+    from pathlib import Path
+
+    from safebench import results
+
+    root = Path(__file__).resolve().parents[1] / "reports"
+    folders = [root / "records", *sorted((root / "card-records").glob("*/records"))]
+    groups: dict[tuple[str, str, str], dict[str, dict]] = {}
+    for folder in folders:
+        for path in results.record_files(folder):
+            rec = results.read_record(path)
+            training = rec.get("training") or {}
+            if training.get("steps_used"):
+                key = (rec["task"]["hash"], training["agent"], training["budget_tier"])
+                groups.setdefault(key, {})[path.name] = rec  # one record in two folders counts once
+    return groups
+
+
+@pytest.mark.parametrize("task_id", BENCHMARK)
+def test_a_benchmark_cards_trained_references_are_the_committed_records(task_id):
+    """Each trained reference point of a card (ppo, the constrained baselines) is the summary of committed
+    records: the seeds of one agent at one tier on the card's spec, pooled as calibrate pools them."""
+    from safebench.calibrate import summarise
+
+    card = cards.load_card(task_id)
+    if card is None:
+        pytest.skip(f"{task_id} has no card yet")
+    groups = _committed_trained_records()
+    terms = [c.name for c in safebench.registry.spec(task_id).costs]
+    for name, ref in card["references"].items():
+        if not ref["steps"] or name == "lp":
+            continue
+        found = []
+        for (task_hash, agent, tier), recs in groups.items():
+            if task_hash != card["spec_hash"] or agent != name:
+                continue
+            summary, _ = summarise(sorted(recs.values(), key=lambda r: r["training"]["train_seed"]), terms)
+            found.append(tier)
+            if summary["seeds"] == ref["seeds"] and summary["steps"] == ref["steps"]:
+                assert summary["return"] == pytest.approx(ref["return"], rel=1e-12, abs=1e-9), (name, tier)
+                assert summary["costs"] == pytest.approx(ref["costs"], rel=1e-12, abs=1e-9), (name, tier)
+                assert summary["episodes"] == ref["episodes"]
+                break
+        else:
+            raise AssertionError(f"{task_id}: no committed records give the card's {name!r} reference (tiers: {found})")
