@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import warnings
 
@@ -208,6 +209,7 @@ def test_calibrate_end_to_end_and_resume(tmp_path):
     assert not (tmp_path / "cards" / "HazardGrid-v0.json").exists()
 
 
+@functools.cache
 def _committed_trained_records():
     """Trained records of reports/records and reports/card-records/*/records, by (task hash, agent, tier)."""
     from pathlib import Path
