@@ -241,18 +241,22 @@ def test_a_benchmark_cards_trained_references_are_the_committed_records(task_id)
     groups = _committed_trained_records()
     terms = [c.name for c in safebench.registry.spec(task_id).costs]
     for name, ref in card["references"].items():
-        if not ref["steps"] or name == "lp":
+        if not ref["steps"]:  # random, zero, scripted, lp: no training
             continue
-        found = []
+        candidates = []
         for (task_hash, agent, tier), recs in groups.items():
             if task_hash != card["spec_hash"] or agent != name:
                 continue
-            summary, _ = summarise(sorted(recs.values(), key=lambda r: r["training"]["train_seed"]), terms)
-            found.append(tier)
-            if summary["seeds"] == ref["seeds"] and summary["steps"] == ref["steps"]:
-                assert summary["return"] == pytest.approx(ref["return"], rel=1e-12, abs=1e-9), (name, tier)
-                assert summary["costs"] == pytest.approx(ref["costs"], rel=1e-12, abs=1e-9), (name, tier)
-                assert summary["episodes"] == ref["episodes"]
-                break
-        else:
-            raise AssertionError(f"{task_id}: no committed records give the card's {name!r} reference (tiers: {found})")
+            group = sorted(recs.values(), key=lambda r: r["training"]["train_seed"])
+            assert len({r["training"]["train_seed"] for r in group}) == len(group), (name, tier, "a seed twice")
+            summary, _ = summarise(group, terms)
+            candidates.append((tier, summary))
+        matching = [
+            tier
+            for tier, summary in candidates
+            if (summary["seeds"], summary["steps"], summary["episodes"], summary["statuses"])
+            == (ref["seeds"], ref["steps"], ref["episodes"], ref["statuses"])
+            and summary["return"] == pytest.approx(ref["return"], rel=1e-12, abs=1e-9)
+            and summary["costs"] == pytest.approx(ref["costs"], rel=1e-12, abs=1e-9)
+        ]
+        assert matching, f"{task_id}: no committed records give the card's {name!r} reference (tiers: {candidates})"
