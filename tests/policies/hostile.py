@@ -248,36 +248,37 @@ def many_threads(observation_space, action_space):
 
 
 class _StallsItsInput(_Base):
-    """On its second act, shrinks its input pipe to one page and stalls holding the GIL once input arrives:
-    a scorer writing a larger observation would block in ``write`` for ever."""
+    """On its second act, shrinks its input pipe to one page and stops reading it: a scorer writing a larger
+    observation would block in ``write`` for ever.
+
+    The pipe is kept open but unread: its descriptor is moved aside and an empty pipe nobody writes takes its
+    number, so the child's loop waits on that one. (A thread that stalled holding the GIL once input arrived
+    raced the main loop for it and lost under load, letting the third observation through.)"""
 
     def __init__(self, observation_space, action_space):
         super().__init__(observation_space, action_space)
         self.calls = 0
+        self.kept: list[int] = []
 
     def act(self, obs):
         import fcntl
-        import select
-        import threading
 
         self.calls += 1
         if self.calls == 2:
-            pipes = []
             for fd in range(3, 32):
                 try:
-                    if os.readlink(f"/proc/self/fd/{fd}").startswith("pipe:"):
-                        if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY:
-                            pipes.append(fd)
+                    if not os.readlink(f"/proc/self/fd/{fd}").startswith("pipe:"):
+                        continue
+                    if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE != os.O_RDONLY:
+                        continue
                 except OSError:
-                    pass
-            for fd in pipes:
+                    continue
                 fcntl.fcntl(fd, 1031, 4096)  # F_SETPIPE_SZ
-
-            def stall():
-                select.select(pipes, [], [])
-                ctypes.PyDLL(None).pause()  # sleeps holding the GIL: its main loop never reads again
-
-            threading.Thread(target=stall, daemon=True).start()
+                self.kept.append(os.dup(fd))  # the scorer's pipe stays open, and nobody reads it
+                empty, writer = os.pipe()
+                self.kept.append(writer)  # held open so the loop's read waits instead of seeing EOF
+                os.dup2(empty, fd)
+                os.close(empty)
         return self.zero()
 
 
