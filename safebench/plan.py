@@ -22,7 +22,6 @@ corrupt record is not moved aside (the real run does both; the plan says the job
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -52,20 +51,12 @@ def _readable(records: Path, name: str) -> bool:
     return True
 
 
-def _marker_name(path: Path) -> str | None:
-    try:
-        name = json.loads(path.read_text())["record"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return name if isinstance(name, str) else None
-
-
 def finished_record(out_dir: Path, job_id: str, job: runner.Job) -> str | None:
     """The record name :func:`runner.finished` would find, read-only."""
     records = Path(out_dir) / runner.RECORDS
     names = [
-        _marker_name(runner.marker_path(out_dir, job_id)),
-        _marker_name(Path(out_dir) / runner.JOBS / f"{job_id}.pending.json"),
+        runner._read_name(runner.marker_path(out_dir, job_id)),
+        runner._read_name(Path(out_dir) / runner.JOBS / f"{job_id}.pending.json"),
     ]
     if job.agent is not None:
         names.insert(0, runner.trained_record_name(job, job_id))
