@@ -165,9 +165,15 @@ class TrainingProgress:
             self._progress.__exit__(*exc)
             self._progress = None
 
-    def eta(self, steps: float) -> float | None:
-        """Seconds left at the average rate so far."""
-        elapsed = time.perf_counter() - self._start
+    def eta(self, steps: float, wall_time_s: float | None = None) -> float | None:
+        """Seconds left at the average rate so far.
+
+        ``wall_time_s``: the run's own clock at ``steps`` (the row's column). A sweep
+        reads a job's rows from its ``train.csv`` some time after they are written,
+        several at once, so this observer's clock would give every row of a batch the
+        same elapsed time; it is used only where the row has no time.
+        """
+        elapsed = time.perf_counter() - self._start if wall_time_s is None else wall_time_s
         if steps <= 0 or elapsed <= 0:
             return None
         return max(self.total - steps, 0) * elapsed / steps
@@ -188,5 +194,5 @@ class TrainingProgress:
         steps = _num(row.get("steps")) or 0.0
         return (
             f"{self.label}  iter {row.get('iteration', self.rows)}  steps {int(steps)}/{self.total}  "
-            f"{_fmt(row.get('steps_per_s'))} steps/s  ETA {_duration(self.eta(steps))}  {summary(row)}"
+            f"{_fmt(row.get('steps_per_s'))} steps/s  ETA {_duration(self.eta(steps, _num(row.get('wall_time_s'))))}  {summary(row)}"
         )

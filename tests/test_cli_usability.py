@@ -100,6 +100,17 @@ def test_progress_line_names_steps_rate_return_costs_and_multipliers():
         assert part in line, line
 
 
+def test_progress_eta_follows_the_runs_own_clock_when_rows_are_read_late():
+    from rich.console import Console
+
+    # A sweep reads a job's rows from train.csv in batches: each row's ETA must come from its own
+    # wall_time_s, not from when the follower happens to print it.
+    follow = progress.TrainingProgress("job", 10_000, Console(file=io.StringIO()), terminal=False)
+    first = follow.line({"iteration": 1, "steps": 1000, "wall_time_s": 10.0})
+    second = follow.line({"iteration": 2, "steps": 2000, "wall_time_s": 20.0})
+    assert "ETA 1m30s" in first and "ETA 1m20s" in second, (first, second)
+
+
 def test_read_rows_leaves_a_half_written_line(tmp_path):
     csv = tmp_path / "train.csv"
     csv.write_text("iteration,steps\n1,100\n2,2")
