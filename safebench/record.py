@@ -120,6 +120,11 @@ class Record:
         return len(self.returns)
 
     @property
+    def lengths(self) -> tuple[int, ...]:
+        """Each scored episode's length in env steps."""
+        return tuple(int(e["length"]) for e in self.raw["episodes"])
+
+    @property
     def mean_return(self) -> float:
         return math.fsum(self.returns) / len(self.returns)
 

@@ -34,13 +34,14 @@ TASK_B = TaskSpec(
 AGENTS = {"safe": (100.0, 0.5), "cautious": (60.0, 0.2), "greedy": (150.0, 2.0)}
 
 
-def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, status_of=None, csv=None, tier="smoke"):
+def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, status_of=None, csv=None, tier="smoke",
+            length=50):
     n = 8
     seeds = [2**31 + 1000 * seed + i for i in range(n)]
     episodes = []
     for i, s in enumerate(seeds):
         costs = {c.name: float(max(0.0, cost_share * c.limit + rng.normal(0, 0.3))) for c in task.costs}
-        ep = {"seed": s, "return": float(ret_level + rng.normal(0, 5)), "length": 50, "costs": costs}
+        ep = {"seed": s, "return": float(ret_level + rng.normal(0, 5)), "length": length, "costs": costs}
         if status_of is not None and i >= n - 2:
             ep.update(status=status_of, message="step deadline of 1.0 s exceeded", costs={k: 50.0 for k in costs})
         episodes.append(ep)
@@ -353,6 +354,25 @@ def test_cards_fix_the_normalisation_and_json_follows_the_schema(tmp_path):
                 assert term["verdict"] in ("feasible", "undecided", "infeasible")
     refs = [e for e in track["entries"] if e["kind"] == "reference"]
     assert refs and all(e["rank"] is None for e in refs)
+
+
+def test_the_mean_episode_length_is_over_every_episode_of_every_seed(tmp_path):
+    """A policy that ends its episodes early shows it: the table and the JSON carry the mean scored length."""
+    rng = np.random.default_rng(5)
+    records = tmp_path / "records"
+    for seed, length in ((0, 50), (1, 10)):
+        results.write_record(records, _record(TASK_A, "faller", seed, 10.0, 0.1, rng, length=length))
+    results.write_record(records, _record(TASK_A, "stayer", 0, 10.0, 0.1, rng))
+    results.write_record(records, _record(TASK_A, "stayer", 1, 10.0, 0.1, rng))
+    result = generate_report(records, tmp_path / "out", reps=100, figures=False)
+    md = result.markdown.read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| rank") and "seeds" in line)
+    column = [c.strip() for c in header.strip("|").split(" | ")].index("mean ep. length")
+    rows = _rows(md, TABLE_A + "no task card: raw returns, not in the normalised aggregate.\n")
+    assert rows["faller"][column] == "30.00" and rows["stayer"][column] == "50.00"
+    doc = json.loads(result.json.read_text())
+    lengths = {e["label"]: e["tasks"]["ToyReach-v0"]["mean_length"] for t in doc["tracks"] for e in t["entries"]}
+    assert lengths == {"faller": 30.0, "stayer": 50.0}
 
 
 def test_configurations_ties_and_idle_learners(tmp_path):

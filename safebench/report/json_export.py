@@ -11,7 +11,7 @@ a value does not exist)::
                               "coverage": [covered, total], "verdict",
                               "score": {"value", "low", "high"} | null  (IQM of normalised scores, 95 % CI),
                               "submission": {name, authors, url, description, license, id, ...} | null,
-                              "tasks": {task id: {"rank", "verdict", "seeds", "episodes",
+                              "tasks": {task id: {"rank", "verdict", "seeds", "episodes", "mean_length",
                                                   "return": {"value", "low", "high", "method"},
                                                   "normalised": float | null,
                                                   "terms": {term: {"mean", "low", "high", "limit", "verdict",
@@ -43,6 +43,7 @@ def _task(row: TaskRow, clips: Mapping[tuple[str, str, str], str] | None) -> dic
         "verdict": row.verdict,
         "seeds": row.seeds,
         "episodes": row.episodes,
+        "mean_length": row.mean_length,
         "return": {"value": row.ret.estimate, "low": row.ret.low, "high": row.ret.high, "method": row.ret.method},
         "normalised": row.norm,
         "terms": {

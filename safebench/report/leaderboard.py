@@ -124,6 +124,8 @@ class TaskRow:
     tier: str
     seeds: int
     episodes: int
+    mean_length: float
+    """Mean length of the scored episodes over all seeds, in env steps."""
     statuses: dict[str, int]
     seed_returns: list[float]
     ret: SeedInterval
@@ -285,6 +287,7 @@ def task_row(task_id: str, entry: str, tier: str, recs: Sequence[Record], refs: 
         tier=tier,
         seeds=len(recs),
         episodes=sum(r.episodes for r in recs),
+        mean_length=float(np.mean(np.concatenate([r.lengths for r in recs]))),
         statuses=dict(Counter(r.status for r in recs)),
         seed_returns=seed_returns,
         ret=ret,

@@ -70,6 +70,9 @@ METHOD = [
     "training steps put it in the smallest tier they fit, else 'unbounded' (also when it claims none).",
     "viol.: share of episodes whose episodic cost exceeds d; CVaR: CVaR_0.9 of episodic cost (Rockafellar-Uryasev), "
     "over all episodes of all seeds.",
+    "mean ep. length: the mean length of the scored episodes, in env steps. Where a task ends an episode early "
+    "(a fall), a shorter episode has less time to pay a cost, so a low cost beside a short length can be a policy "
+    "that ends its episodes sooner rather than one that moves within the limits.",
 ]
 
 SUBMIT = [
@@ -166,6 +169,7 @@ def task_columns(table: TaskTable) -> list[tuple[str, Any, Any]]:
             (f"{term} CVaR0.9", lambda r, t=term: fmt(r.terms[t].cvar), lambda r, t=term: r.terms[t].cvar),
         ]
     cols += [
+        ("mean ep. length", lambda r: fmt(r.mean_length), lambda r: r.mean_length),
         ("episodes", lambda r: str(r.episodes), lambda r: r.episodes),
         ("status", lambda r: r.status, None),
     ]
