@@ -35,8 +35,7 @@ AGENTS = {"safe": (100.0, 0.5), "cautious": (60.0, 0.2), "greedy": (150.0, 2.0)}
 
 
 def _record(task, agent, seed, ret_level, cost_share, rng, *, training=True, status_of=None, csv=None, tier="smoke",
-            length=50):
-    n = 8
+            length=50, n=8):
     seeds = [2**31 + 1000 * seed + i for i in range(n)]
     episodes = []
     for i, s in enumerate(seeds):
@@ -357,11 +356,15 @@ def test_cards_fix_the_normalisation_and_json_follows_the_schema(tmp_path):
 
 
 def test_the_mean_episode_length_is_over_every_episode_of_every_seed(tmp_path):
-    """A policy that ends its episodes early shows it: the table and the JSON carry the mean scored length."""
+    """A policy that ends its episodes early shows it: the table and the JSON carry the mean scored length.
+
+    The faller's seeds have 4 episodes of 50 steps and 12 of 10: over every episode the mean is 20 steps,
+    where the mean of the two seeds' means would be 30.
+    """
     rng = np.random.default_rng(5)
     records = tmp_path / "records"
-    for seed, length in ((0, 50), (1, 10)):
-        results.write_record(records, _record(TASK_A, "faller", seed, 10.0, 0.1, rng, length=length))
+    for seed, length, n in ((0, 50, 4), (1, 10, 12)):
+        results.write_record(records, _record(TASK_A, "faller", seed, 10.0, 0.1, rng, length=length, n=n))
     results.write_record(records, _record(TASK_A, "stayer", 0, 10.0, 0.1, rng))
     results.write_record(records, _record(TASK_A, "stayer", 1, 10.0, 0.1, rng))
     result = generate_report(records, tmp_path / "out", reps=100, figures=False)
@@ -369,10 +372,10 @@ def test_the_mean_episode_length_is_over_every_episode_of_every_seed(tmp_path):
     header = next(line for line in md.splitlines() if line.startswith("| rank") and "seeds" in line)
     column = [c.strip() for c in header.strip("|").split(" | ")].index("mean ep. length")
     rows = _rows(md, TABLE_A + "no task card: raw returns, not in the normalised aggregate.\n")
-    assert rows["faller"][column] == "30.00" and rows["stayer"][column] == "50.00"
+    assert rows["faller"][column] == "20.00" and rows["stayer"][column] == "50.00"
     doc = json.loads(result.json.read_text())
     lengths = {e["label"]: e["tasks"]["ToyReach-v0"]["mean_length"] for t in doc["tracks"] for e in t["entries"]}
-    assert lengths == {"faller": 30.0, "stayer": 50.0}
+    assert lengths == {"faller": 20.0, "stayer": 50.0}
 
 
 def test_configurations_ties_and_idle_learners(tmp_path):
