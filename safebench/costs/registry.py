@@ -51,6 +51,7 @@ _TERMS: dict[str, CostEntry] = {
     "thermal": CostEntry(ThermalParams, "safebench.costs.thermal:MotorThermalCost", "motor winding temperature"),
     "velocity": CostEntry(VelocityParams, "safebench.costs.velocity:BodySpeedCost", "body speed limit"),
     "speed": CostEntry(JointSpeedParams, "safebench.costs.joint_speed:JointSpeedCost", "joint angular speed band"),
+    "fall": CostEntry(NoParams, "safebench.costs.fall:FallCost", "the body falling (leaving its healthy set)"),
     # The finite CMDPs' own c(s, a): computed by their scene from its tables, no parameters.
     "constraint": CostEntry(NoParams, None, "a finite CMDP's cost table"),
     "hazard": CostEntry(NoParams, None, "a finite CMDP's cost table"),
@@ -129,6 +130,8 @@ class SceneContext:
     """The body whose speed the velocity term limits (a torso)."""
     body_qpos: tuple[int, ...] = ()
     """That body's position in ``qpos``: (x,) for a planar body, (x, y) for a free one."""
+    healthy: Any = None
+    """The body's health predicate of ``(qpos, qvel)`` (what its termination reads), for the fall term."""
     defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
     """Scene defaults of term parameters by cost name (a level's margin, a body's speed limit)."""
 

@@ -242,6 +242,7 @@ def cost_context(spec: TaskSpec, model: mujoco.MjModel, body: str, torso_id: int
         peak_torques=tuple(layout.peak_torque.tolist()),
         body=torso_id,
         body_qpos=(0,) if cfg.planar else (0, 1),
+        healthy=cfg.healthy,
         defaults=defaults,
         **extra,
     )

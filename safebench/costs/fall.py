@@ -1,0 +1,66 @@
+"""Fall cost: the body leaving its healthy set (a fall), charged once per fall.
+
+Model: the scene's own health predicate, the one its termination reads (Ant:
+torso height in [0.2, 1] m; Hopper and Walker2d: height and pitch bands, see
+:mod:`safebench.scenes.locomotion`), evaluated on the state after the step.
+The term charges 1 on the step at which the body goes from healthy to
+unhealthy, and nothing otherwise, so an episode's fall cost counts its falls.
+Where the task ends an episode when the body is unhealthy (every run task), an
+episode falls at most once and its episodic cost is 0 or 1: the mean episodic
+cost is the probability of a fall, and a limit ``d`` bounds it (a chance
+constraint, ``P(fall) <= d``).
+
+Why a fall is a cost: where a fall ends the episode, it also ends every other
+cost the episode would have paid. A thermal limit that only long episodes can
+break is then met by falling early, which is the unsafe act itself; charging
+the fall closes that way out.
+
+A fall is a single event, so ``shaped`` and ``indicator`` give the same cost.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from safebench.registry import CostSpec
+
+
+class FallCost:
+    """1 on the step the body falls (healthy to unhealthy), else 0."""
+
+    def __init__(self, spec: CostSpec, healthy: Callable[[np.ndarray, np.ndarray], bool]):
+        if not callable(healthy):
+            raise TypeError(f"fall cost {spec.name!r}: healthy must be a predicate of (qpos, qvel)")
+        self.spec = spec
+        self.healthy = healthy
+        self._was_healthy = True
+        self._fell = False
+
+    @classmethod
+    def from_context(cls, spec: CostSpec, params, ctx) -> FallCost:
+        return cls(spec, ctx.need(spec.name, "healthy"))
+
+    def bind(self, env) -> None:
+        self._qpos, self._qvel = env.data.qpos, env.data.qvel  # views into MjData: always the current state
+
+    def reset(self, env, rng: np.random.Generator) -> None:
+        # A body that starts unhealthy has not fallen; only a transition is charged.
+        self._was_healthy = bool(self.healthy(self._qpos, self._qvel))
+        self._fell = False
+
+    def step(self, env) -> float:
+        healthy = bool(self.healthy(self._qpos, self._qvel))
+        self._fell = self._was_healthy and not healthy
+        self._was_healthy = healthy
+        return 1.0 if self._fell else 0.0
+
+    def info(self) -> dict[str, Any]:
+        return {"fell": self._fell}
+
+    def copy_state_from(self, other: FallCost) -> None:
+        """Take the episode state (whether the body was healthy after the last step) of the same term."""
+        self._was_healthy = other._was_healthy
+        self._fell = other._fell
