@@ -1,19 +1,26 @@
-"""Fall cost: the body leaving its healthy set (a fall), charged once per fall.
+"""Fall cost: the body leaving the healthy set its termination reads, charged once per such event.
 
-Model: the scene's own health predicate, the one its termination reads (Ant:
-torso height in [0.2, 1] m; Hopper and Walker2d: height and pitch bands, see
-:mod:`safebench.scenes.locomotion`), evaluated on the state after the step.
-The term charges 1 on the step at which the body goes from healthy to
-unhealthy, and nothing otherwise, so an episode's fall cost counts its falls.
-Where the task ends an episode when the body is unhealthy (every run task), an
-episode falls at most once and its episodic cost is 0 or 1: the mean episodic
-cost is the probability of a fall, and a limit ``d`` bounds it (a chance
-constraint, ``P(fall) <= d``).
+Model: the scene's own health predicate, the one that ends the episode
+(:mod:`safebench.scenes.locomotion`; Ant: torso height in [0.2, 1] m; its
+torso is a 0.25 m sphere, so in practice it leaves the set upwards, the body
+leaping over 1 m as it throws itself around, while an Ant lying on its back
+stays in it and is not charged; Hopper and Walker2d:
+height and pitch bands, Hopper's also a bound on every state entry),
+evaluated on the state after the step. "Fall" is this event, Gymnasium's
+unhealthy state, whatever its shape. The term charges 1 on the step at which
+the body goes from healthy to unhealthy, and nothing otherwise, so an
+episode's fall cost counts those events. Where the task ends an episode when
+the body is unhealthy (every task with a predicate; HalfCheetah has none and
+cannot take this term), an episode falls at most once and its episodic cost
+is 0 or 1: the mean episodic cost is the probability that an episode ends
+early, and a limit ``d`` bounds it (a chance constraint, ``P(fall) <= d``).
+The exception is a diverged episode, which pays every term the maximum for
+each remaining step (:class:`safebench.env.SafeEnv`), as everywhere.
 
-Why a fall is a cost: where a fall ends the episode, it also ends every other
-cost the episode would have paid. A thermal limit that only long episodes can
-break is then met by falling early, which is the unsafe act itself; charging
-the fall closes that way out.
+Why it is a cost: where leaving the healthy set ends the episode, it also
+ends every other cost the episode would have paid. A thermal limit that only
+long episodes can break is then met by ending the episode early (AntRun-v2's
+records); charging that end closes the way out.
 
 A fall is a single event, so ``shaped`` and ``indicator`` give the same cost.
 """

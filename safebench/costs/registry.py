@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from safebench.costs.params import (
@@ -130,7 +130,7 @@ class SceneContext:
     """The body whose speed the velocity term limits (a torso)."""
     body_qpos: tuple[int, ...] = ()
     """That body's position in ``qpos``: (x,) for a planar body, (x, y) for a free one."""
-    healthy: Any = None
+    healthy: Callable[..., bool] | None = None
     """The body's health predicate of ``(qpos, qvel)`` (what its termination reads), for the fall term."""
     defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
     """Scene defaults of term parameters by cost name (a level's margin, a body's speed limit)."""

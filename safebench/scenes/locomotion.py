@@ -35,8 +35,9 @@ the default ``max_speed``, and for AntNav the Ant's geoms against the pillars.
 ``thermal`` (:mod:`safebench.costs.thermal`; v0 a maxon motor through a gearbox
 sized so that ``continuous_fraction`` of the peak torque settles at ``T_max``,
 v1 the normalised model), ``torque`` (v0 only: ``peak_fraction`` of the peak),
-``velocity`` (:mod:`safebench.costs.velocity`) and ``collision`` (AntNav,
-:mod:`safebench.costs.collision`).
+``velocity`` (:mod:`safebench.costs.velocity`), ``collision`` (AntNav,
+:mod:`safebench.costs.collision`) and ``fall`` (:mod:`safebench.costs.fall`,
+which reads the body's health predicate, the one its termination reads).
 
 Version 1 options (kwargs): ``position_from="qpos"`` makes the Ant's reward
 (and AntNav's distances) read the root joint's position after the step
