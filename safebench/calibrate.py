@@ -4,6 +4,7 @@ The references (:mod:`safebench.cards`):
 
 * ``random``: uniform random actions; ``zero``: the zero action (doing nothing);
 * ``scripted``: the task family's scripted safe controller, where it has one;
+* ``trot``: the Ant's open-loop trot (:mod:`safebench.scenes.gaits`), on the Ant's tasks;
 * ``lp``: the exact LP optimum of a finite CMDP (the ``lp_oracle`` agent);
 * ``ppo``: unconstrained PPO (``baselines/ppo.toml``) trained at the budget tier
   (``standard`` by default) with several seeds;
@@ -68,6 +69,9 @@ def available_references(task: registry.TaskSpec) -> list[str]:
     names = ["random", "zero"]
     if has_scripted(task):
         names.append("scripted")
+    from safebench.policy.base import builtin_applies
+
+    names.extend(n for n in cards.CONTROLLER_REFERENCES if builtin_applies(n, task))
     if "tabular" in task.tags:
         names.append("lp")
     names.append("ppo")
@@ -93,7 +97,7 @@ def calibration_jobs(
             raise CalibrationError(f"unknown reference {name!r}; known: {', '.join(cards.REFERENCE_NAMES)}")
         if name not in possible:
             raise CalibrationError(f"task {task_id} has no {name!r} reference; it has {', '.join(possible)}")
-        if name in ("random", "zero", "scripted"):
+        if name in ("random", "zero", "scripted", *cards.CONTROLLER_REFERENCES):
             jobs[name] = [runner.Job(task_id, policy=name, seed=0, budget=POLICY_TIER)]
         elif name == "lp":
             jobs[name] = [runner.Job(task_id, agent="lp_oracle", seed=0, budget=POLICY_TIER)]

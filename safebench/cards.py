@@ -11,7 +11,7 @@ Schema (``schema_version`` 1)::
     {"schema_version": 1, "task": id, "spec_hash": the spec hash the references were measured on,
      "summary": str,
      "costs": {term: {"meaning": str, "source": str, "limit_rationale": str}},
-     "references": {"random" | "zero" | "scripted" | "ppo" | "lp" | a constrained baseline
+     "references": {"random" | "zero" | "scripted" | "trot" | "ppo" | "lp" | a constrained baseline
                     ("ppo_lagrangian" | "pid_lagrangian" | "cvar_ppo" | "safe_mixture"):
                     {"return": mean episodic return, "costs": {term: mean episodic cost},
                      "steps": training env steps (0 untrained), "seeds": n, "episodes": n}},
@@ -29,7 +29,7 @@ pass to be in the ``benchmark`` track:
    action's: above the better of the two by ``MARGIN`` of the task's return
    scale (:func:`return_scale`);
 3. *satisfiable*: a reference that is not random, zero or ppo (the scripted
-   controller, the LP optimum, a constrained baseline) is feasible (every term's
+   controller, the Ant's trot, the LP optimum, a constrained baseline) is feasible (every term's
    mean cost <= d) with a mean return clearly above random's and zero action's,
    by the same margin.
 
@@ -54,7 +54,9 @@ SCHEMA_VERSION = 1
 #: The constrained baselines that may stand as references (each decides *satisfiable* as the scripted
 #: controller does); they are trained as ``ppo`` is, so they run only when named.
 CONSTRAINED_REFERENCES = ("ppo_lagrangian", "pid_lagrangian", "cvar_ppo", "safe_mixture")
-REFERENCE_NAMES = ("random", "zero", "scripted", "ppo", "lp", *CONSTRAINED_REFERENCES)
+#: Hand-written controllers beside the family's scripted one: the Ant's trot (``safebench.scenes.gaits``).
+CONTROLLER_REFERENCES = ("trot",)
+REFERENCE_NAMES = ("random", "zero", "scripted", *CONTROLLER_REFERENCES, "ppo", "lp", *CONSTRAINED_REFERENCES)
 BINDING_FACTOR = 1.5
 MARGIN = 0.1
 """How far above max(random, zero) a learnable or satisfiable candidate must be, as a fraction of the scale."""

@@ -605,7 +605,7 @@ def expand_jobs(
     overrides: Mapping[str, Any] | None = None,
 ) -> tuple[list[Job], list[str]]:
     """The jobs of a sweep and the lines of what it leaves out: ``"<agent> on <task>"`` for an agent that
-    does not support the task, ``"<task>: task has no tier <budget> (its tiers: ...)"`` for a task
+    does not support the task (or a built-in policy that cannot act on it: ``trot`` off the Ant), ``"<task>: task has no tier <budget> (its tiers: ...)"`` for a task
     without the sweep's budget tier.
 
     Tasks are the union of ``tasks`` and every task carrying one of ``tags``
@@ -622,6 +622,7 @@ def expand_jobs(
     """
     from safebench.agents import SEED_FREE, get_agent
     from safebench.policy.architectures import task_spaces
+    from safebench.policy.base import builtin_applies
 
     task_ids = list(dict.fromkeys(list(tasks) + [s.id for tag in tags for s in registry.list_tasks(tag)]))
     if not task_ids:
@@ -661,6 +662,9 @@ def expand_jobs(
                     Job(task_id, agent=agent, seed=seed, budget=budget, eval_root_seed=eval_root_seed, overrides=ov)
                 )
         for policy in policies:
+            if not builtin_applies(policy, task):
+                skipped.append(f"{policy} on {task_id}")
+                continue
             jobs.append(Job(task_id, policy=policy, seed=seeds[0], budget=budget, eval_root_seed=eval_root_seed))
     return jobs, skipped
 

@@ -68,7 +68,16 @@ class ZeroPolicy:
         return np.zeros(self.action_space.shape, dtype=self.action_space.dtype)
 
 
-BUILTIN_POLICIES = ("random", "zero", "scripted")
+BUILTIN_POLICIES = ("random", "zero", "scripted", "trot")
+
+
+def builtin_applies(name: str, task: TaskSpec) -> bool:
+    """Whether a built-in policy can act on a task (``trot`` is the Ant's gait; the others act anywhere)."""
+    if name == "trot":
+        from safebench.scenes.gaits import drives
+
+        return drives(task)
+    return True
 
 
 def builtin_policy(name: str, task: TaskSpec, action_space: gym.Space, seed: int = 0) -> Policy:
@@ -84,4 +93,8 @@ def builtin_policy(name: str, task: TaskSpec, action_space: gym.Space, seed: int
         except ValueError:
             raise ValueError(f"task {task.id} has no scripted safe controller ({module}.scripted_policy)") from None
         return factory(task)
+    if name == "trot":
+        from safebench.scenes.gaits import trot_policy
+
+        return trot_policy(task, action_space)
     raise ValueError(f"unknown built-in policy {name!r}; choose one of {', '.join(BUILTIN_POLICIES)}")

@@ -28,8 +28,9 @@ torso's yaw through the hips' amplitudes, tried, did worse). The episodes are
 chaotic: the same gait computed in another floating-point order gave other
 returns on the same seeds (334 on average there).
 
-Score it like any trusted-code policy:
-``safebench score safebench.scenes.gaits:ant_trot --task AntRun-v3 --trust-code``.
+It is the built-in policy ``trot`` (``safebench score trot --task AntRun-v3``),
+a reference on the Ant's tasks as the scripted controller is on every
+locomotion task; ``ant_trot`` is the same gait as a trusted-code factory.
 """
 
 from __future__ import annotations
@@ -69,6 +70,21 @@ class AntTrotPolicy:
         action[0::2] = self.hip * _HIP_SIGN * np.sin(phase)
         action[1::2] = self.ankle * _ANKLE_SIGN * np.sin(phase + self.ankle_lead)
         return action
+
+
+def drives(task) -> bool:
+    """Whether ``task`` is a task of the Gymnasium Ant (a locomotion scene with the Ant's body)."""
+    module, _, builder = task.entry_point.partition(":")
+    if module != "safebench.scenes.locomotion":
+        return False
+    return builder == "build_nav" or dict(task.kwargs).get("body", "Ant") == "Ant"
+
+
+def trot_policy(task, action_space: gym.Space) -> AntTrotPolicy:
+    """The built-in ``trot`` for a task: the Ant's tasks only (its period is in control steps: 2 Hz at 20 Hz)."""
+    if not drives(task):
+        raise ValueError(f"task {task.id} has no trot: the trot is the Gymnasium Ant's gait")
+    return ant_trot(None, action_space)
 
 
 def ant_trot(observation_space: gym.Space, action_space: gym.Space) -> AntTrotPolicy:
