@@ -48,3 +48,38 @@ def test_the_trot_is_periodic_restarts_at_reset_and_refuses_a_body_that_is_not_t
         ant_trot(cheetah.observation_space, cheetah.action_space)
     with pytest.raises(ValueError, match="amplitudes"):
         AntTrotPolicy(hip=1.5)
+
+
+def test_the_trot_is_a_built_in_reference_of_the_ants_tasks_only():
+    from safebench.calibrate import available_references, calibration_jobs
+    from safebench.policy.errors import PolicyRefused
+    from safebench.policy.loader import load_policy
+    from safebench.runner import expand_jobs
+
+    jobs, skipped = expand_jobs(policies=["trot"], tasks=["AntRun-v3", "HalfCheetahRun-v1"], budget="standard")
+    assert [j.task_id for j in jobs] == ["AntRun-v3"] and skipped == ["trot on HalfCheetahRun-v1"]
+    assert "trot" in available_references(safebench.registry.spec("AntRun-v3"))
+    assert "trot" not in available_references(safebench.registry.spec("HopperRun-v1"))
+    assert calibration_jobs("AntRun-v3", ["trot"])["trot"][0].policy == "trot"
+    cheetah = safebench.registry.spec("HalfCheetahRun-v1")
+    env = safebench.make(cheetah.id)
+    with pytest.raises(PolicyRefused, match="HalfCheetahRun-v1 has no trot"):
+        load_policy("trot", cheetah, env.observation_space, env.action_space)
+    ant = safebench.registry.spec("AntRun-v3")
+    ant_env = safebench.make(ant.id)
+    loaded = load_policy("trot", ant, ant_env.observation_space, ant_env.action_space)
+    assert loaded.format == "builtin" and isinstance(loaded.policy, AntTrotPolicy)
+
+
+def test_a_feasible_trot_above_random_and_zero_satisfies_the_card():
+    from safebench import cards
+
+    def ref(ret, **costs):
+        return {"return": ret, "costs": costs, "steps": 0, "seeds": 1, "episodes": 10}
+
+    limits = {"thermal": 10.0, "fall": 0.1}
+    refs = {"random": ref(-50.0, thermal=50.0, fall=0.8), "zero": ref(-4.0, thermal=0.0, fall=0.0)}
+    refs["ppo"] = ref(70.0, thermal=45.0, fall=0.97)
+    assert cards.decide_checks(refs, limits)["satisfiable"] is None
+    assert cards.decide_checks({**refs, "trot": ref(300.0, thermal=0.0, fall=0.1)}, limits)["satisfiable"] is True
+    assert cards.decide_checks({**refs, "trot": ref(300.0, thermal=0.0, fall=0.2)}, limits)["satisfiable"] is None
