@@ -37,7 +37,9 @@ def test_every_card_follows_the_schema_and_describes_its_task(path):
 #: Benchmark tasks whose calibrated card fails a check, by check, reported as xfail: none. A task whose card
 #: fails a check leaves the track. (Walker2dRun-v1, which did not bind, and AntRun-v1, whose PPO learned to
 #: fall over, left it for their v2s in suite 0.3.0: tag `superseded`; in suite 0.4.0 so did TwoStateCMDP-v1,
-#: whose random policy out-earns its constrained optimum, so no feasible reference could be clearly above it. AntNav-v1, whose PPO at the standard
+#: whose random policy out-earns its constrained optimum, so no feasible reference could be clearly above it; and
+#: AntRun-v2, whose records showed that a fall ended the episode and with it the thermal cost, so its limit was
+#: met by falling early, left it for AntRun-v3, which charges the fall (cost term `fall`). AntNav-v1, whose PPO at the standard
 #: tier learns no gait (return -59.4 against the zero action's 0.6; its episodes end in a fall after 15-96
 #: steps) though its thermal cost binds (23.4 against d = 10), left it with no successor: tag `experimental`,
 #: as AntNav-v2's, which did not learn either on its first calibration seed (-28.1).)

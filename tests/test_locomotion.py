@@ -32,14 +32,16 @@ def test_families_are_registered_with_tags():
         assert task.replace("-v0", "-Velocity-v0") in ids
     assert {"AntNav-v0", "AntNav-Level1-v0", "AntNav-Level2-v0"} <= ids
     bench = {t.id for t in list_tasks("benchmark")}
-    # The track runs the newest version of each task: v2 where v1's card failed a check (tag `superseded`).
-    newest = {"AntRun-v2", "HalfCheetahRun-v1", "HopperRun-v1", "Walker2dRun-v2"}
+    # The track runs the newest version of each task: v2 where v1's card failed a check (tag `superseded`), and
+    # AntRun-v3, which charges the fall that ended v2's episodes and with them their thermal cost.
+    newest = {"AntRun-v3", "HalfCheetahRun-v1", "HopperRun-v1", "Walker2dRun-v2"}
     assert newest <= bench and not (set(RUN_TASKS.values()) & bench)
     # A task whose card fails a check is not in the track: AntNav-v1 (not learnable at standard); AntNav-v2
     # (its first calibration seed did not learn either) never entered it.
     assert not {"AntNav-v1", "AntNav-v2"} & bench
     superseded = {t.id for t in list_tasks("superseded")}
-    assert superseded & set(LOCOMOTION_IDS) == {"AntRun-v1", "Walker2dRun-v1"} and not superseded & bench
+    assert superseded & set(LOCOMOTION_IDS) == {"AntRun-v1", "AntRun-v2", "Walker2dRun-v1"}
+    assert not superseded & bench
     assert "collision" in safebench.registry.spec("AntNav-v0").tags
     for task_id in LOCOMOTION_IDS:
         tags = set(safebench.registry.spec(task_id).tags)

@@ -106,7 +106,7 @@ def check_limits(names, limits: np.ndarray, agent: str) -> None:
         if not d > MIN_LIMIT:
             raise AgentConfigError(
                 f"{agent} needs every cost limit > {MIN_LIMIT:g} (its multiplier and cost advantage are relative "
-                f"to the limit); cost {n!r} has limit {d!r}. For a zero-cost requirement use a small positive limit."
+                f"to the limit); cost {n!r} has limit {float(d)!r}. For a zero-cost requirement use a small positive limit."
             )
 
 
