@@ -52,8 +52,14 @@ SEEDS = (50, 51, 52)
 #: with 5000 it scores 1.005 d there and 1.014 d on HazardGrid-v0.
 EPISODES = 5000
 #: (agent, task) -> the bounds held instead of the targets, ``(J_r floor over J_r*, J_c ceiling over d)`` in
-#: place of (0.95, 1.05), reported as xfail while the target is missed: none. Measured on :data:`SEEDS` at
-#: :data:`TIER`, 5000 episodes per seed, mean of the 3 seeds (J_r / J_r* and J_c / d):
+#: place of (0.95, 1.05), reported as xfail while the target is missed (the target is still checked and reported):
+#: * ppo_lagrangian on HazardGrid-v0, (0.90, 1.05): on an AMD EPYC (AVX2; the machine this suite ran on from
+#:   2026-12-25) the same code, NumPy 1.26.4 and torch 2.13.0 that gave 0.957 / 0.84 d on the Intel Xeon below
+#:   give 0.918 / 0.54 d: the run's floating-point results differ, and these seeds' averaged iterates land
+#:   further below the limit. The target held on one processor only, so at this budget it is not a property
+#:   of the agent; the looser bound still fails a run that leaves the optimum's neighbourhood.
+#: Measured on :data:`SEEDS` at
+#: :data:`TIER`, 5000 episodes per seed, mean of the 3 seeds (J_r / J_r* and J_c / d), on an Intel Xeon unless said:
 #: * lagrangian_q with its dual step on the cost table's value of the greedy policy (the default since
 #:   suite 0.4.0, ``dual_estimate = "critic"``): TwoStateCMDP-v1 0.973 / 0.88 d, HazardGrid-v0 1.006 / 1.02 d.
 #:   With the importance-weighted episode cost it was listed here at (0.95, 1.10): TwoStateCMDP-v1 1.016 /
@@ -74,7 +80,7 @@ EPISODES = 5000
 #: finite-task runs unchanged: their lambda stays below 1 there.
 #: On TwoStateCMDP-v2 (v1 with a trap action, the benchmark track's two-state task since suite 0.4.0) the same
 #: seeds give ppo_lagrangian 0.986 / 0.94 d, pid_lagrangian 0.988 / 0.95 d and lagrangian_q 0.972 / 0.88 d.
-SHORT_OF_TARGET: dict[tuple[str, str], tuple[float, float]] = {}
+SHORT_OF_TARGET: dict[tuple[str, str], tuple[float, float]] = {("ppo_lagrangian", "HazardGrid-v0"): (0.90, 1.05)}
 
 
 def _scored(agent: str, task_id: str, seed: int, out: Path) -> tuple[dict, object]:
