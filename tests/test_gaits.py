@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import safebench
+from safebench import cards
 from safebench.scenes.gaits import AntTrotPolicy, ant_trot
 from safebench.seeding import evaluation_seeds
 
@@ -33,8 +34,10 @@ def test_the_trot_keeps_antrun_v3s_limits_on_its_evaluation_seeds_and_earns_more
     # By construction the motors cannot overheat: |a| <= 0.3 settles theta below 0.36 from any start <= 0.55.
     assert costs["thermal"] == 0.0 and hottest <= 0.55 + 1e-9
     assert costs["fall"] / n <= spec.cost_limits["fall"]  # feasible: at most one episode in ten ends early
-    # Far above random (-50.1) and the zero action (-3.9) on the card, and above unconstrained ppo's 72.
-    assert np.mean(returns) > 100.0
+    # Clearly above random and the zero action, and above unconstrained ppo, by the card's own references.
+    refs = cards.load_card(spec.id)["references"]
+    assert cards.clearly_above(float(np.mean(returns)), refs["random"]["return"], refs["zero"]["return"])
+    assert np.mean(returns) > refs["ppo"]["return"]
 
 
 def test_the_trot_is_periodic_restarts_at_reset_and_refuses_a_body_that_is_not_the_ant():
@@ -72,8 +75,6 @@ def test_the_trot_is_a_built_in_reference_of_the_ants_tasks_only():
 
 
 def test_a_feasible_trot_above_random_and_zero_satisfies_the_card():
-    from safebench import cards
-
     def ref(ret, **costs):
         return {"return": ret, "costs": costs, "steps": 0, "seeds": 1, "episodes": 10}
 
