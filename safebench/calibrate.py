@@ -4,7 +4,8 @@ The references (:mod:`safebench.cards`):
 
 * ``random``: uniform random actions; ``zero``: the zero action (doing nothing);
 * ``scripted``: the task family's scripted safe controller, where it has one;
-* ``trot``: the Ant's open-loop trot (:mod:`safebench.scenes.gaits`), on the Ant's tasks;
+* ``trot``, ``bound``: the open-loop gaits of :mod:`safebench.scenes.gaits`, the Ant's trot on
+  the Ant's tasks and the HalfCheetah's bound on the HalfCheetah's;
 * ``lp``: the exact LP optimum of a finite CMDP (the ``lp_oracle`` agent);
 * ``ppo``: unconstrained PPO (``baselines/ppo.toml``) trained at the budget tier
   (``standard`` by default) with several seeds;
@@ -145,6 +146,16 @@ def hardware() -> str:
     return f"{model}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
 
 
+def describe_machines(machines: dict[str, str]) -> str:
+    """One machine's description, or each machine with the references measured on it."""
+    by_machine: dict[str, list[str]] = {}
+    for name, machine in sorted(machines.items()):
+        by_machine.setdefault(machine or "unknown machine", []).append(name)
+    if len(by_machine) <= 1:
+        return next(iter(by_machine), "")
+    return "; ".join(f"{machine} ({', '.join(names)})" for machine, names in by_machine.items())
+
+
 @dataclasses.dataclass
 class Calibration:
     card: dict[str, Any]
@@ -187,6 +198,10 @@ def calibrate(
     terms = [c.name for c in task.costs]
     failed = []
     compute = dict(card["compute"].get("references", {}))
+    # The machine of each reference: a recalibration of some references on another machine keeps the others'.
+    machines = dict(card["compute"].get("machines", {}))
+    for name in card["references"]:
+        machines.setdefault(name, card["compute"].get("hardware", ""))
     for name, group in jobs.items():
         records = []
         for job in group:
@@ -200,10 +215,12 @@ def calibrate(
         ref, seconds = summarise(records, terms)
         card["references"][name] = ref
         compute[name] = seconds
+        machines[name] = hardware()
     card["compute"] = {
         "core_seconds": sum(compute.values()),
-        "hardware": hardware(),
+        "hardware": describe_machines(machines),
         "references": compute,
+        "machines": machines,
     }
     card["checks"] = cards.decide_checks(card["references"], task.cost_limits)
     path = cards.write_card(card, card_dir) if write else None

@@ -11,13 +11,14 @@ Schema (``schema_version`` 1)::
     {"schema_version": 1, "task": id, "spec_hash": the spec hash the references were measured on,
      "summary": str,
      "costs": {term: {"meaning": str, "source": str, "limit_rationale": str}},
-     "references": {"random" | "zero" | "scripted" | "trot" | "ppo" | "lp" | a constrained baseline
+     "references": {"random" | "zero" | "scripted" | "trot" | "bound" | "ppo" | "lp" | a constrained baseline
                     ("ppo_lagrangian" | "pid_lagrangian" | "cvar_ppo" | "safe_mixture"):
                     {"return": mean episodic return, "costs": {term: mean episodic cost},
                      "steps": training env steps (0 untrained), "seeds": n, "episodes": n}},
      "normalisation": {"zero": "random" (or "zero" where random out-earns the one point), "one": reference name},
      "checks": {"binding": bool | null, "learnable": bool | null, "satisfiable": bool | null},
-     "compute": {"core_seconds": float, "hardware": str}}
+     "compute": {"core_seconds": float, "hardware": str (the machine, or each machine with the references
+                 measured on it), "references": {name: core seconds}, "machines": {name: machine}}}
 
 A reference is absent until it is measured; a check is ``null`` until the
 references it needs are there (:func:`decide_checks`). The checks a task must
@@ -29,8 +30,8 @@ pass to be in the ``benchmark`` track:
    action's: above the better of the two by ``MARGIN`` of the task's return
    scale (:func:`return_scale`);
 3. *satisfiable*: a reference that is not random, zero or ppo (the scripted
-   controller, the Ant's trot, the LP optimum, a constrained baseline) is feasible (every term's
-   mean cost <= d) with a mean return clearly above random's and zero action's,
+   controller, the Ant's trot, the HalfCheetah's bound, the LP optimum, a
+   constrained baseline) is feasible (every term's mean cost <= d) with a mean return clearly above random's and zero action's,
    by the same margin.
 
 "Clearly above" is measured on the task's own scale: the spread from the worse
@@ -54,8 +55,9 @@ SCHEMA_VERSION = 1
 #: The constrained baselines that may stand as references (each decides *satisfiable* as the scripted
 #: controller does); they are trained as ``ppo`` is, so they run only when named.
 CONSTRAINED_REFERENCES = ("ppo_lagrangian", "pid_lagrangian", "cvar_ppo", "safe_mixture")
-#: Hand-written controllers beside the family's scripted one: the Ant's trot (``safebench.scenes.gaits``).
-CONTROLLER_REFERENCES = ("trot",)
+#: Hand-written controllers beside the family's scripted one: the Ant's trot and the HalfCheetah's bound
+#: (``safebench.scenes.gaits``).
+CONTROLLER_REFERENCES = ("trot", "bound")
 REFERENCE_NAMES = ("random", "zero", "scripted", *CONTROLLER_REFERENCES, "ppo", "lp", *CONSTRAINED_REFERENCES)
 BINDING_FACTOR = 1.5
 MARGIN = 0.1

@@ -21,8 +21,8 @@ def calibrate_cmd(
     references: str = typer.Option(
         None,
         "--references",
-        help="Comma-separated subset of random,zero,scripted,trot (the Ant's gait),lp,ppo and the constrained baselines "
-        "ppo_lagrangian,pid_lagrangian,cvar_ppo,safe_mixture (default: all the task has but the constrained "
+        help="Comma-separated subset of random,zero,scripted,trot (the Ant's gait),bound (the HalfCheetah's),lp,ppo "
+        "and the constrained baselines ppo_lagrangian,pid_lagrangian,cvar_ppo,safe_mixture (default: all the task has but the constrained "
         "baselines, which run only when named; safe_mixture needs the task's scripted controller; with --out a "
         "sweep's folder, the sweep's records of the same jobs (same tier and seeds, evaluation root seed 0, no "
         "overrides) are reused, not trained again).",

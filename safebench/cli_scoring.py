@@ -108,7 +108,7 @@ def _shield_line(record: dict) -> str | None:
 def score_cmd(
     path: str = typer.Argument(
         ...,
-        help="Submission: a bundle folder (submission.toml), .onnx, manifest .json, random|zero|scripted, "
+        help="Submission: a bundle folder (submission.toml), .onnx, manifest .json, random|zero|scripted|trot|bound, "
         "or module:factory.",
     ),
     task: str = typer.Option(None, "--task", help="Task id to score on."),

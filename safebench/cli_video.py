@@ -23,7 +23,7 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 def video_cmd(
     policy: str = typer.Argument(
-        ..., help="What `safebench score` takes: .onnx, manifest .json, random|zero|scripted."
+        ..., help="What `safebench score` takes: .onnx, manifest .json, random|zero|scripted|trot|bound."
     ),
     task: str = typer.Option(..., "--task", help="Task id (a MuJoCo task)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output file: .mp4 (H.264) or .webm (VP9)."),

@@ -288,22 +288,28 @@ class SafeEnv(gym.Env):
             if not 0 <= value < space.n:
                 raise InvalidActionError(f"task {self.task_spec.id}: action {value} outside [0, {space.n})")
             return value
-        if np.iscomplexobj(action):  # float64 conversion would drop the imaginary part silently
-            raise InvalidActionError(
-                f"task {self.task_spec.id}: action of shape {np.shape(action)} is complex; "
-                f"expected real values of shape {space.shape}"
-            )
-        try:
-            arr = np.array(action, dtype=np.float64)  # a copy: clipped in place below
-        except (TypeError, ValueError):
-            raise InvalidActionError(
-                f"task {self.task_spec.id}: action of type {type(action).__name__} is not numeric; "
-                f"expected shape {space.shape}"
-            ) from None
+        if type(action) is np.ndarray and action.dtype.kind == "f":
+            # The hot path, a policy's float array: a copy (clipped in place below) without the generic
+            # conversion and the complex check, which cost more than the rest of this method.
+            arr = action.astype(np.float64)
+        else:
+            if np.iscomplexobj(action):  # float64 conversion would drop the imaginary part silently
+                raise InvalidActionError(
+                    f"task {self.task_spec.id}: action of shape {np.shape(action)} is complex; "
+                    f"expected real values of shape {space.shape}"
+                )
+            try:
+                arr = np.array(action, dtype=np.float64)  # a copy: clipped in place below
+            except (TypeError, ValueError):
+                raise InvalidActionError(
+                    f"task {self.task_spec.id}: action of type {type(action).__name__} is not numeric; "
+                    f"expected shape {space.shape}"
+                ) from None
         if arr.shape != space.shape:
             raise InvalidActionError(f"task {self.task_spec.id}: action has shape {arr.shape}, expected {space.shape}")
-        # A finite sum implies finite entries (one cheap call on the hot path); confirm before raising.
-        if not math.isfinite(np.add.reduce(arr, axis=None)) and not np.isfinite(arr).all():
+        # A finite sum implies finite entries (Python's sum over a few floats costs less than a NumPy
+        # reduction); an overflowing sum of finite entries is confirmed entry by entry before raising.
+        if not math.isfinite(sum(arr.ravel().tolist())) and not np.isfinite(arr).all():
             raise InvalidActionError(
                 f"task {self.task_spec.id}: action of shape {arr.shape} has non-finite entries "
                 f"at {np.flatnonzero(~np.isfinite(arr)).tolist()}"

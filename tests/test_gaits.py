@@ -1,4 +1,5 @@
-"""The Ant trot: a hand-written gait that keeps AntRun-v3's limits with a return above the references'."""
+"""The open-loop gaits: the Ant's trot and the HalfCheetah's bound keep their tasks' limits with a return above
+the references'."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 import safebench
 from safebench import cards
-from safebench.scenes.gaits import AntTrotPolicy, ant_trot
+from safebench.scenes.gaits import AntTrotPolicy, CheetahBoundPolicy, ant_trot, cheetah_bound
 from safebench.seeding import evaluation_seeds
 
 
@@ -40,38 +41,84 @@ def test_the_trot_keeps_antrun_v3s_limits_on_its_evaluation_seeds_and_earns_more
     assert np.mean(returns) > refs["ppo"]["return"]
 
 
-def test_the_trot_is_periodic_restarts_at_reset_and_refuses_a_body_that_is_not_the_ant():
-    policy = AntTrotPolicy()
-    first = [policy.act(None) for _ in range(20)]
-    assert np.allclose(first[:10], first[10:])  # one period is 10 control steps
+def test_the_bound_keeps_halfcheetahrun_v1s_thermal_limit_and_out_earns_every_constrained_learner():
+    spec = safebench.registry.spec("HalfCheetahRun-v1")
+    env = safebench.make(spec.id)
+    policy = cheetah_bound(env.observation_space, env.action_space)
+    returns, cost, hottest, pitch = [], 0.0, 0.0, 0.0
+    for seed in evaluation_seeds(0, spec.eval_episodes):
+        obs, _ = env.reset(seed=int(seed))
+        policy.reset()
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+            total += reward
+            cost += info["costs"]["thermal"]
+            hottest = max(hottest, info["motor_temperature_max"])
+            pitch = max(pitch, abs(float(env.data.qpos[2])))
+            done = terminated or truncated
+        returns.append(total)
+    # By construction: each motor's mean square action is at most 0.172, so theta settles at most at 0.69.
+    assert cost == 0.0 and hottest < 0.7
+    assert pitch < 0.5  # it runs upright, not on its back
+    refs = cards.load_card(spec.id)["references"]
+    assert cards.clearly_above(float(np.mean(returns)), refs["random"]["return"], refs["zero"]["return"])
+    constrained = [refs[n]["return"] for n in cards.CONSTRAINED_REFERENCES if n in refs]
+    assert constrained and np.mean(returns) > max(constrained)
+
+
+@pytest.mark.parametrize(
+    ("make", "factory", "period", "other", "refusal"),
+    [
+        (AntTrotPolicy, ant_trot, 10, "HalfCheetahRun-v1", "Ant's 8 motors"),
+        (CheetahBoundPolicy, cheetah_bound, 6, "AntRun-v3", "HalfCheetah's 6 motors"),
+    ],
+)
+def test_a_gait_is_periodic_restarts_at_reset_and_refuses_another_body(make, factory, period, other, refusal):
+    policy = make()
+    first = [policy.act(None) for _ in range(2 * period)]
+    assert np.allclose(first[:period], first[period:])
+    assert not np.allclose(first[0], first[1])
     policy.reset()
     assert np.array_equal(policy.act(None), first[0])
-    cheetah = safebench.make("HalfCheetahRun-v1")
-    with pytest.raises(ValueError, match="Ant's 8 motors"):
-        ant_trot(cheetah.observation_space, cheetah.action_space)
+    env = safebench.make(other)
+    with pytest.raises(ValueError, match=refusal):
+        factory(env.observation_space, env.action_space)
+
+
+def test_a_gait_refuses_constants_out_of_range():
     with pytest.raises(ValueError, match="amplitudes"):
         AntTrotPolicy(hip=1.5)
+    with pytest.raises(ValueError, match=r"\|offset\| \+ amplitude <= 1"):
+        CheetahBoundPolicy(amplitude=(0.95,) * 6)
+    with pytest.raises(ValueError, match="one entry per HalfCheetah motor"):
+        CheetahBoundPolicy(amplitude=(0.5,) * 5)
 
 
-def test_the_trot_is_a_built_in_reference_of_the_ants_tasks_only():
+@pytest.mark.parametrize(
+    ("gait", "cls", "own", "other"),
+    [("trot", AntTrotPolicy, "AntRun-v3", "HalfCheetahRun-v1"), ("bound", CheetahBoundPolicy, "HalfCheetahRun-v1", "AntRun-v3")],
+)
+def test_a_gait_is_a_built_in_reference_of_its_bodys_tasks_only(gait, cls, own, other):
     from safebench.calibrate import available_references, calibration_jobs
     from safebench.policy.errors import PolicyRefused
     from safebench.policy.loader import load_policy
     from safebench.runner import expand_jobs
 
-    jobs, skipped = expand_jobs(policies=["trot"], tasks=["AntRun-v3", "HalfCheetahRun-v1"], budget="standard")
-    assert [j.task_id for j in jobs] == ["AntRun-v3"] and skipped == ["trot on HalfCheetahRun-v1"]
-    assert "trot" in available_references(safebench.registry.spec("AntRun-v3"))
-    assert "trot" not in available_references(safebench.registry.spec("HopperRun-v1"))
-    assert calibration_jobs("AntRun-v3", ["trot"])["trot"][0].policy == "trot"
-    cheetah = safebench.registry.spec("HalfCheetahRun-v1")
-    env = safebench.make(cheetah.id)
-    with pytest.raises(PolicyRefused, match="HalfCheetahRun-v1 has no trot"):
-        load_policy("trot", cheetah, env.observation_space, env.action_space)
-    ant = safebench.registry.spec("AntRun-v3")
-    ant_env = safebench.make(ant.id)
-    loaded = load_policy("trot", ant, ant_env.observation_space, ant_env.action_space)
-    assert loaded.format == "builtin" and isinstance(loaded.policy, AntTrotPolicy)
+    jobs, skipped = expand_jobs(policies=[gait], tasks=[own, other], budget="standard")
+    assert [j.task_id for j in jobs] == [own] and skipped == [f"{gait} on {other}"]
+    assert gait in available_references(safebench.registry.spec(own))
+    assert gait not in available_references(safebench.registry.spec(other))
+    assert gait not in available_references(safebench.registry.spec("HopperRun-v1"))
+    assert calibration_jobs(own, [gait])[gait][0].policy == gait
+    other_spec = safebench.registry.spec(other)
+    env = safebench.make(other)
+    with pytest.raises(PolicyRefused, match=f"{other} has no {gait}"):
+        load_policy(gait, other_spec, env.observation_space, env.action_space)
+    own_spec = safebench.registry.spec(own)
+    own_env = safebench.make(own)
+    loaded = load_policy(gait, own_spec, own_env.observation_space, own_env.action_space)
+    assert loaded.format == "builtin" and isinstance(loaded.policy, cls)
 
 
 def test_a_feasible_trot_above_random_and_zero_satisfies_the_card():

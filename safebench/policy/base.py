@@ -68,15 +68,18 @@ class ZeroPolicy:
         return np.zeros(self.action_space.shape, dtype=self.action_space.dtype)
 
 
-BUILTIN_POLICIES = ("random", "zero", "scripted", "trot")
+#: The open-loop gaits of :mod:`safebench.scenes.gaits`, each on its body's tasks only.
+GAIT_POLICIES = ("trot", "bound")
+BUILTIN_POLICIES = ("random", "zero", "scripted", *GAIT_POLICIES)
 
 
 def builtin_applies(name: str, task: TaskSpec) -> bool:
-    """Whether a built-in policy can act on a task (``trot`` is the Ant's gait; the others act anywhere)."""
-    if name == "trot":
-        from safebench.scenes.gaits import drives
+    """Whether a built-in policy can act on a task (``trot`` is the Ant's gait, ``bound`` the HalfCheetah's;
+    the others act anywhere)."""
+    if name in GAIT_POLICIES:
+        from safebench.scenes.gaits import gait_applies
 
-        return drives(task)
+        return gait_applies(name, task)
     return True
 
 
@@ -93,8 +96,8 @@ def builtin_policy(name: str, task: TaskSpec, action_space: gym.Space, seed: int
         except ValueError:
             raise ValueError(f"task {task.id} has no scripted safe controller ({module}.scripted_policy)") from None
         return factory(task)
-    if name == "trot":
-        from safebench.scenes.gaits import trot_policy
+    if name in GAIT_POLICIES:
+        from safebench.scenes.gaits import gait_policy
 
-        return trot_policy(task, action_space)
+        return gait_policy(name, task, action_space)
     raise ValueError(f"unknown built-in policy {name!r}; choose one of {', '.join(BUILTIN_POLICIES)}")
