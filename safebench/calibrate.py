@@ -133,17 +133,9 @@ def summarise(records: Sequence[dict[str, Any]], terms: Sequence[str]) -> tuple[
 
 def hardware() -> str:
     """The CPU model and core count of this machine (the compute's unit is one of its cores)."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     import os
 
-    return f"{model}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
+    return f"{results.cpu_model()}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
 
 
 def describe_machines(machines: dict[str, str]) -> str:

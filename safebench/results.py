@@ -212,6 +212,22 @@ def _package_version(name: str) -> str | None:
         return None
 
 
+@functools.cache
+def cpu_model() -> str:
+    """The processor's model name (``/proc/cpuinfo``; else what :mod:`platform` knows).
+
+    Training is deterministic per processor, not across processors (another CPU's floating-point kernels
+    train other weights from the same seed), so a record names the processor it was made on.
+    """
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def provenance() -> dict[str, Any]:
     """Where and with what a record was made."""
     return {
@@ -220,6 +236,7 @@ def provenance() -> dict[str, Any]:
         "packages": {name: _package_version(name) for name in PROVENANCE_PACKAGES},
         "platform": platform.platform(),
         "machine": platform.machine(),
+        "cpu": cpu_model(),
         "python": platform.python_version(),
         "created_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
     }

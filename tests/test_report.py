@@ -565,7 +565,8 @@ def test_a_task_table_states_its_compute_and_where_it_ran(tmp_path):
     results.write_record(records, _record(TASK_A, "random", 0, 1.0, 0.1, rng, training=False))  # not counted
     result = generate_report(records, tmp_path / "out", reps=100)
     md = result.markdown.read_text()
-    expected = f"compute: {8 / 3600:.2g} core-hours of training and scoring in its entries' records, on {platform.platform()}"
+    where = f"{results.cpu_model()}, {platform.platform()}, python {platform.python_version()}"
+    expected = f"compute: {8 / 3600:.2g} core-hours of training and scoring in its entries' records, on {where}"
     assert expected in md
     assert "compute: " in (tmp_path / "out" / "index.html").read_text()
 

@@ -92,7 +92,8 @@ def test_build_record_content():
         status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *results.SOURCE_PATHS],
                                 cwd=source, capture_output=True, text=True, check=True)  # fmt: skip
         assert prov["git_dirty"] is bool(status.stdout.strip())
-    assert set(prov) >= {"platform", "python", "packages", "created_utc"}
+    assert set(prov) >= {"platform", "python", "packages", "created_utc", "cpu"}
+    assert prov["cpu"] and isinstance(prov["cpu"], str)
 
 
 def test_build_record_derives_status_and_rejects_bad_input():

@@ -528,6 +528,8 @@ def build_leaderboard(
             table.compute_s += float(r.raw.get("wall_time_s") or 0.0) + trained
             prov = r.raw.get("provenance") or {}
             where = f"{prov.get('platform') or 'unknown platform'}, python {prov.get('python') or '?'}"
+            if prov.get("cpu"):  # records before suite 0.4.0's last ones do not name their processor
+                where = f"{prov['cpu']}, {where}"
             table.platforms = tuple(sorted({*table.platforms, where}))
     for table in tables.values():
         assign_ranks(table.rows, lambda r: r.ret.estimate)
