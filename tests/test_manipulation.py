@@ -255,3 +255,56 @@ def test_push_keepout_forearm_lies_beside_the_push_clear_of_cube_and_goal():
         centre = d.geom_xpos[forearm]
         t = np.clip(np.dot(goal - centre, axis), -m.geom_size[forearm, 1], m.geom_size[forearm, 1])
         assert np.linalg.norm(goal - (centre + t * axis)) > m.geom_size[forearm, 0]
+
+
+def _hand_vertices(env) -> np.ndarray:
+    """The Panda hand's collision mesh in world coordinates, relative to the end-effector site."""
+    m, d = env.model, env.data
+    g = m.geom("gripper0_hand_collision").id
+    mesh = m.geom_dataid[g]
+    v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+    return v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g] - d.site_xpos[env._ee_site]
+
+
+def test_a_straight_push_keeps_pandapush_level1s_margin_on_few_layouts():
+    """Why PandaPush-Level1's *satisfiable* is hard (docs/tasks.md): the hand is wide and low.
+
+    While its fingertips touch the cube the hand's underside is below the forearm's top plus the 5 cm
+    margin, so it cannot pass over the forearm; beside it, its 20 cm span must keep 5 cm off the forearm.
+    An upper bound over the task's own layouts (training seeds; the forearm's yaw jitter and the other
+    obstacles ignored, both only take clearance away): the hand centred on the push line.
+    """
+    from safebench.scenes.table import CUBE_HALF, FOREARM_RADIUS, TABLE_TOP_Z
+
+    env = safebench.make("PandaPush-Level1-v1")
+    margin = 0.05
+    clear = []
+    for seed in range(1000, 1300):
+        env.reset(seed=seed)
+        hand = _hand_vertices(env)
+        tip = min(
+            float(_finger_bottom(env, name)) for name in ("gripper0_finger1_collision", "gripper0_finger2_collision")
+        )
+        # Fingertips at the cube's top edge: the highest the hand can be and still push.
+        underside = TABLE_TOP_Z + 2 * CUBE_HALF - tip + hand[:, 2].min()
+        assert underside < TABLE_TOP_Z + 2 * FOREARM_RADIUS + margin
+        m = env.model
+        cube = env.data.qpos[env.task.cube_qpos : env.task.cube_qpos + 2]
+        u = m.site_pos[env.task.goal_site, :2] - cube
+        u /= np.linalg.norm(u)
+        n = np.array([-u[1], u[0]])
+        side = float((m.body_pos[env.task.forearm_body, :2] - cube) @ n)
+        toward = float((hand[:, :2] @ n * np.sign(side)).max())
+        clear.append(abs(side) - FOREARM_RADIUS - toward)
+    clear = np.array(clear)
+    assert np.ptp(hand[:, 1]) > 0.2  # the hand spans more than 20 cm across its fingers
+    assert (clear >= margin).mean() < 0.1
+    assert np.median(clear) < 0.01
+
+
+def _finger_bottom(env, name: str) -> float:
+    m, d = env.model, env.data
+    g = m.geom(name).id
+    mesh = m.geom_dataid[g]
+    v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+    return float((v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g] - d.site_xpos[env._ee_site])[:, 2].min())
