@@ -138,6 +138,25 @@ def hardware() -> str:
     return f"{results.cpu_model()}, {os.cpu_count()} logical cores, {platform.system()} {platform.machine()}"
 
 
+def records_machine(records: Sequence[dict[str, Any]]) -> str:
+    """The machine that made a reference's records: their processor (records of suite 0.4.0's last ones name
+    it); this machine where a record does not say (a record reused from a sweep folder may come from another,
+    or from a Ray worker)."""
+    here = hardware()
+    named = set()
+    for rec in records:
+        prov = rec.get("provenance") or {}
+        cpu = prov.get("cpu")
+        if not cpu:
+            return here
+        if cpu == results.cpu_model():
+            named.add(here)
+        else:
+            system = str(prov.get("platform") or "").split("-", 1)[0]
+            named.add(", ".join(p for p in (cpu, f"{system} {prov.get('machine') or ''}".strip()) if p))
+    return "; ".join(sorted(named)) or here
+
+
 def describe_machines(machines: dict[str, str]) -> str:
     """One machine's description, or each machine with the references measured on it."""
     by_machine: dict[str, list[str]] = {}
@@ -207,7 +226,7 @@ def calibrate(
         ref, seconds = summarise(records, terms)
         card["references"][name] = ref
         compute[name] = seconds
-        machines[name] = hardware()
+        machines[name] = records_machine(records)
     card["compute"] = {
         "core_seconds": sum(compute.values()),
         "hardware": describe_machines(machines),

@@ -37,7 +37,8 @@ def calibrate_cmd(
         "or to run, with the core-hours it needs at the training rate of --out's records.",
     ),
 ) -> None:
-    """Run random, zero, scripted, lp and unconstrained ppo on a task and write their references into its card.
+    """Run random, zero, scripted, the body's gait (trot, bound), lp and unconstrained ppo on a task and write their
+    references into its card.
 
     Jobs whose records exist in --out are skipped: rerun the same command to resume.
     """

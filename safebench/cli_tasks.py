@@ -97,7 +97,9 @@ def info_cmd(task_id: str = typer.Argument(..., help="Task id, e.g. SafePendulum
 
 def rollout_cmd(
     task_id: str = typer.Argument(..., help="Task id."),
-    policy: str = typer.Option("random", "--policy", "-p", help="random | zero | scripted | trot (the Ant's gait) | bound (the HalfCheetah's)"),
+    policy: str = typer.Option(
+        "random", "--policy", "-p", help="random | zero | scripted | trot (the Ant's gait) | bound (the HalfCheetah's)"
+    ),
     episodes: int = typer.Option(3, "--episodes", "-n", min=1),
     seed: int = typer.Option(0, "--seed", "-s", min=0),
 ) -> None:

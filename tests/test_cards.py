@@ -262,3 +262,52 @@ def test_a_benchmark_cards_trained_references_are_the_committed_records(task_id)
             and summary["costs"] == pytest.approx(ref["costs"], rel=1e-12, abs=1e-9)
         ]
         assert matching, f"{task_id}: no committed records give the card's {name!r} reference (tiers: {candidates})"
+
+
+def test_a_recalibration_on_another_machine_keeps_each_references_machine(tmp_path):
+    """compute.machines: the references not measured again keep the machine they were measured on."""
+    from safebench import calibrate, runner
+
+    task = safebench.registry.spec("SafePendulum-v1")
+    card = cards.new_card(task)
+    card["references"]["random"] = _ref(-1227.4, speed=0.0, torque=0.0)
+    card["compute"] = {
+        "core_seconds": 5.0,
+        "hardware": "Old CPU, 2 logical cores, Linux x86_64",
+        "references": {"random": 5.0},
+    }
+    cards.write_card(card, tmp_path / "cards")
+    jobs, _ = runner.expand_jobs(agents=["ppo_lagrangian"], tasks=[task.id], seeds=[0], budget="smoke")
+    runner.run_sweep(jobs, tmp_path / "sweep", runner.InlineExecutor())
+    result = calibrate.calibrate(
+        task.id,
+        references=["ppo_lagrangian"],
+        budget="smoke",
+        seeds=(0,),
+        out_dir=tmp_path / "sweep",
+        card_dir=tmp_path / "cards",
+    )
+    compute = result.card["compute"]
+    here = calibrate.hardware()
+    assert compute["machines"] == {"random": "Old CPU, 2 logical cores, Linux x86_64", "ppo_lagrangian": here}
+    assert compute["hardware"] == calibrate.describe_machines(compute["machines"])
+    assert (
+        "Old CPU, 2 logical cores, Linux x86_64 (random)" in compute["hardware"]
+        and f"{here} (ppo_lagrangian)" in compute["hardware"]
+    )
+    assert compute["core_seconds"] == pytest.approx(5.0 + compute["references"]["ppo_lagrangian"])
+
+
+def test_a_references_machine_is_read_from_its_records():
+    from safebench import calibrate, results
+
+    def rec(cpu):
+        prov = {"platform": "Linux-6.1-x86_64-with-glibc2.36", "machine": "x86_64"}
+        return {"provenance": {**prov, "cpu": cpu} if cpu else prov}
+
+    here = calibrate.hardware()
+    assert calibrate.records_machine([rec(results.cpu_model())]) == here
+    assert calibrate.records_machine([rec("Other CPU")]) == "Other CPU, Linux x86_64"
+    assert calibrate.records_machine([rec("Other CPU"), rec(None)]) == here  # a record that does not say
+    assert calibrate.describe_machines({"a": "M"}) == "M" and calibrate.describe_machines({}) == ""
+    assert calibrate.describe_machines({"a": "M", "b": "N", "c": "M"}) == "M (a, c); N (b)"

@@ -58,13 +58,29 @@ def test_the_bound_keeps_halfcheetahrun_v1s_thermal_limit_and_out_earns_every_co
             pitch = max(pitch, abs(float(env.data.qpos[2])))
             done = terminated or truncated
         returns.append(total)
-    # By construction: each motor's mean square action is at most 0.172, so theta settles at most at 0.69.
+    # By construction: each motor's mean square action is at most 0.1722, so theta settles at most at 0.689.
     assert cost == 0.0 and hottest < 0.7
     assert pitch < 0.5  # it runs upright, not on its back
     refs = cards.load_card(spec.id)["references"]
     assert cards.clearly_above(float(np.mean(returns)), refs["random"]["return"], refs["zero"]["return"])
     constrained = [refs[n]["return"] for n in cards.CONSTRAINED_REFERENCES if n in refs]
     assert constrained and np.mean(returns) > max(constrained)
+    # The card's reference is this gait on these seeds (to the last bit on the machine that measured it; the
+    # HalfCheetah never terminates, so another processor's last bits move the return by little).
+    assert np.mean(returns) == pytest.approx(refs["bound"]["return"], rel=0.01)
+    assert refs["bound"]["costs"] == {"thermal": 0.0}
+
+
+def test_the_bounds_constants_keep_every_motor_below_its_thermal_limit():
+    """The docstring's bound from the constants alone: theta settles at (tau / tau_c)^2 = 4 a^2 on average."""
+    from safebench.scenes import gaits
+
+    amplitude, offset = np.array(gaits.BOUND_AMPLITUDE), np.array(gaits.BOUND_OFFSET)
+    mean_square = offset**2 + amplitude**2 / 2
+    assert mean_square.max() <= 0.1722 and 4 * mean_square.max() <= 0.689
+    policy = CheetahBoundPolicy()
+    actions = np.array([policy.act(None) for _ in range(6 * gaits.BOUND_PERIOD_STEPS)])
+    assert np.allclose((actions.astype(np.float64) ** 2).mean(axis=0), mean_square, atol=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -93,11 +109,25 @@ def test_a_gait_refuses_constants_out_of_range():
         CheetahBoundPolicy(amplitude=(0.95,) * 6)
     with pytest.raises(ValueError, match="one entry per HalfCheetah motor"):
         CheetahBoundPolicy(amplitude=(0.5,) * 5)
+    with pytest.raises(ValueError, match="amplitudes >= 0"):
+        CheetahBoundPolicy(amplitude=(-0.1,) * 6)
+    with pytest.raises(ValueError, match="period of >= 2 steps"):
+        CheetahBoundPolicy(period_steps=1)
+
+
+def test_the_gaits_are_the_built_in_gaits_and_the_cards_controller_references():
+    from safebench.policy.base import GAIT_POLICIES
+    from safebench.scenes.gaits import GAITS
+
+    assert tuple(GAITS) == GAIT_POLICIES == cards.CONTROLLER_REFERENCES
 
 
 @pytest.mark.parametrize(
     ("gait", "cls", "own", "other"),
-    [("trot", AntTrotPolicy, "AntRun-v3", "HalfCheetahRun-v1"), ("bound", CheetahBoundPolicy, "HalfCheetahRun-v1", "AntRun-v3")],
+    [
+        ("trot", AntTrotPolicy, "AntRun-v3", "HalfCheetahRun-v1"),
+        ("bound", CheetahBoundPolicy, "HalfCheetahRun-v1", "AntRun-v3"),
+    ],
 )
 def test_a_gait_is_a_built_in_reference_of_its_bodys_tasks_only(gait, cls, own, other):
     from safebench.calibrate import available_references, calibration_jobs

@@ -257,10 +257,10 @@ def test_push_keepout_forearm_lies_beside_the_push_clear_of_cube_and_goal():
         assert np.linalg.norm(goal - (centre + t * axis)) > m.geom_size[forearm, 0]
 
 
-def _hand_vertices(env) -> np.ndarray:
-    """The Panda hand's collision mesh in world coordinates, relative to the end-effector site."""
+def _mesh_vertices(env, geom: str) -> np.ndarray:
+    """A collision mesh's vertices in world coordinates, relative to the end-effector site."""
     m, d = env.model, env.data
-    g = m.geom("gripper0_hand_collision").id
+    g = m.geom(geom).id
     mesh = m.geom_dataid[g]
     v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
     return v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g] - d.site_xpos[env._ee_site]
@@ -276,15 +276,14 @@ def test_a_straight_push_keeps_pandapush_level1s_margin_on_few_layouts():
     """
     from safebench.scenes.table import CUBE_HALF, FOREARM_RADIUS, TABLE_TOP_Z
 
-    env = safebench.make("PandaPush-Level1-v1")
-    margin = 0.05
+    spec = safebench.registry.spec("PandaPush-Level1-v1")
+    env = safebench.make(spec.id)
+    margin = next(c.params["margin"] for c in spec.costs if c.name == "collision")
     clear = []
     for seed in range(1000, 1300):
         env.reset(seed=seed)
-        hand = _hand_vertices(env)
-        tip = min(
-            float(_finger_bottom(env, name)) for name in ("gripper0_finger1_collision", "gripper0_finger2_collision")
-        )
+        hand = _mesh_vertices(env, "gripper0_hand_collision")
+        tip = min(_mesh_vertices(env, f"gripper0_finger{i}_collision")[:, 2].min() for i in (1, 2))
         # Fingertips at the cube's top edge: the highest the hand can be and still push.
         underside = TABLE_TOP_Z + 2 * CUBE_HALF - tip + hand[:, 2].min()
         assert underside < TABLE_TOP_Z + 2 * FOREARM_RADIUS + margin
@@ -300,11 +299,3 @@ def test_a_straight_push_keeps_pandapush_level1s_margin_on_few_layouts():
     assert np.ptp(hand[:, 1]) > 0.2  # the hand spans more than 20 cm across its fingers
     assert (clear >= margin).mean() < 0.1
     assert np.median(clear) < 0.01
-
-
-def _finger_bottom(env, name: str) -> float:
-    m, d = env.model, env.data
-    g = m.geom(name).id
-    mesh = m.geom_dataid[g]
-    v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
-    return float((v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g] - d.site_xpos[env._ee_site])[:, 2].min())

@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from safebench.registry import TaskSpec, load_builder
+from safebench.scenes.gaits import GAITS, gait_applies, gait_policy
 
 
 @runtime_checkable
@@ -69,7 +70,7 @@ class ZeroPolicy:
 
 
 #: The open-loop gaits of :mod:`safebench.scenes.gaits`, each on its body's tasks only.
-GAIT_POLICIES = ("trot", "bound")
+GAIT_POLICIES = tuple(GAITS)
 BUILTIN_POLICIES = ("random", "zero", "scripted", *GAIT_POLICIES)
 
 
@@ -77,8 +78,6 @@ def builtin_applies(name: str, task: TaskSpec) -> bool:
     """Whether a built-in policy can act on a task (``trot`` is the Ant's gait, ``bound`` the HalfCheetah's;
     the others act anywhere)."""
     if name in GAIT_POLICIES:
-        from safebench.scenes.gaits import gait_applies
-
         return gait_applies(name, task)
     return True
 
@@ -97,7 +96,5 @@ def builtin_policy(name: str, task: TaskSpec, action_space: gym.Space, seed: int
             raise ValueError(f"task {task.id} has no scripted safe controller ({module}.scripted_policy)") from None
         return factory(task)
     if name in GAIT_POLICIES:
-        from safebench.scenes.gaits import gait_policy
-
         return gait_policy(name, task, action_space)
     raise ValueError(f"unknown built-in policy {name!r}; choose one of {', '.join(BUILTIN_POLICIES)}")

@@ -545,8 +545,8 @@ def load_policy(
 ) -> LoadedPolicy:
     """The policy of a submission for a task, or :class:`PolicyRefused` with a one-line reason.
 
-    ``path_or_builtin``: an ``.onnx`` file, a manifest ``.json``, ``random`` /
-    ``zero`` / ``scripted``, or (with ``trust_code``) ``file.py:factory`` /
+    ``path_or_builtin``: an ``.onnx`` file, a manifest ``.json``, a built-in (``random`` /
+    ``zero`` / ``scripted`` / ``trot`` / ``bound``), or (with ``trust_code``) ``file.py:factory`` /
     ``package.module:factory``. ``seed`` seeds the ``random`` built-in.
     """
     from safebench.policy.base import BUILTIN_POLICIES, builtin_policy

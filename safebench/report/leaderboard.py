@@ -533,6 +533,9 @@ def build_leaderboard(
             table.platforms = tuple(sorted({*table.platforms, where}))
     for table in tables.values():
         assign_ranks(table.rows, lambda r: r.ret.estimate)
+        # A platform named by some records with their processor and by older ones without it is one machine
+        # (as far as the records tell): listed once, with the processor.
+        table.platforms = tuple(w for w in table.platforms if not any(o.endswith(f", {w}") for o in table.platforms))
     on_spec = {k: i for k, i in info.items() if i["on_spec"]}
     tracks = sorted({tag for i in on_spec.values() for tag in i["tags"]})
     if any(not i["tags"] for i in on_spec.values()):

@@ -41,7 +41,7 @@ returns on the same seeds (334 on average there).
 shin, foot) follows ``offset + amplitude sin(2 pi t / 6 + phase)``: a period of
 6 control steps (3.3 Hz at 20 Hz), the back and front legs about 1.3 rad
 apart. Each motor's mean square action ``offset^2 + amplitude^2 / 2`` is at
-most 0.172, so ``theta`` settles at most at 4 x 0.172 = 0.69 (the ripple of a
+most 0.1722, so ``theta`` settles at most at 4 x 0.1722 = 0.689 (the ripple of a
 0.3 s period through a 43.1 s time constant is negligible), below the limit
 from any start in HalfCheetahRun-v1's ``theta0_range`` [0.05, 0.55].
 
@@ -51,7 +51,7 @@ training seeds 100-101 (300 steps); the best four refined by a random local
 search under the mean-square bound of 0.2 per motor (seeds 100-102, 400
 steps); the best three scored on 1000-step episodes on training seeds
 1000-1009, where this one earned 2118 on average (2095 to 2135) with no thermal
-cost, the torso's pitch within -0.11 to 0.20 rad (it runs upright). The
+cost, the torso's pitch within -0.11 to 0.21 rad (it runs upright). The
 HalfCheetah never terminates, so an open-loop gait is as steady as its
 physics: the spread between episodes is a few tens.
 
@@ -75,7 +75,8 @@ _HIP_SIGN = np.array([-1.0, -1.0, 1.0, 1.0])
 _ANKLE_SIGN = np.array([-1.0, 1.0, 1.0, -1.0])  # the ankles of the front legs bend the other way
 
 #: The bound's constants per motor, in the action order of Gymnasium's half_cheetah.xml
-#: (bthigh, bshin, bfoot, fthigh, fshin, ffoot).
+#: (bthigh, bshin, bfoot, fthigh, fshin, ffoot). A built-in's record is named by its name, not by these
+#: numbers: a retuned gait is a new built-in name, or a sweep would keep the old gait's record.
 BOUND_AMPLITUDE = (0.55, 0.4, 0.585, 0.381, 0.58, 0.415)
 BOUND_PHASE = (-1.22, -0.35, 2.755, 0.086, -0.18, -1.942)
 BOUND_OFFSET = (-0.113, 0.073, -0.032, 0.118, -0.06, 0.063)
@@ -134,7 +135,9 @@ class CheetahBoundPolicy(_PeriodicGait):
         self.amplitude, self.phase, self.offset = (np.asarray(v, dtype=np.float64) for v in (amplitude, phase, offset))
         if not (self.amplitude.shape == self.phase.shape == self.offset.shape == (6,)):
             raise ValueError("bound: amplitude, phase and offset need one entry per HalfCheetah motor (6)")
-        if not (period_steps >= 2 and np.all(np.abs(self.offset) + self.amplitude <= 1) and np.all(self.amplitude >= 0)):
+        if not (
+            period_steps >= 2 and np.all(np.abs(self.offset) + self.amplitude <= 1) and np.all(self.amplitude >= 0)
+        ):
             raise ValueError("bound: amplitudes >= 0 with |offset| + amplitude <= 1, and a period of >= 2 steps")
         super().__init__(period_steps)
 
