@@ -579,3 +579,19 @@ def test_rounding_noise_prints_as_zero_and_small_measurements_do_not(value, text
     from safebench.report.render import fmt
 
     assert fmt(value) == text
+
+
+def test_a_task_table_names_the_machine_its_card_references_were_measured_on():
+    from safebench.report.cards import reference_points
+
+    card = {
+        "spec_hash": "h",
+        "normalisation": {"zero": "random", "one": "ppo"},
+        "references": {"random": {"return": 0.0}, "ppo": {"return": 10.0}},
+        "compute": {"hardware": "Some CPU, 2 logical cores, Linux x86_64"},
+    }
+    assert reference_points(card, ["h"]).note == (
+        "normalised: random = 0, ppo = 1 (task card; its references measured on Some CPU, 2 logical cores, Linux x86_64)"
+    )
+    card["compute"] = {"core_seconds": 0.0, "hardware": ""}  # a card not calibrated yet names no machine
+    assert reference_points(card, ["h"]).note == "normalised: random = 0, ppo = 1 (task card)"

@@ -104,4 +104,11 @@ def reference_points(card: dict[str, Any] | None, task_hashes: list[str] | None 
             f"the card's one point ({one_name}, {one:.4g}) is below its zero point ({zero_name}, {zero:.4g}): "
             "raw returns, not in the normalised aggregate",
         )
-    return ReferencePoints(zero, one, zero_name, one_name, f"normalised: {zero_name} = 0, {one_name} = 1 (task card)")
+    compute = card.get("compute") if isinstance(card.get("compute"), dict) else {}
+    hardware = compute.get("hardware")
+    # Where the reference points were measured: training is deterministic per processor, so a reader
+    # reproducing them needs the machine (records before suite 0.4.0's last ones do not name theirs).
+    where = f"; its references measured on {hardware}" if isinstance(hardware, str) and hardware else ""
+    return ReferencePoints(
+        zero, one, zero_name, one_name, f"normalised: {zero_name} = 0, {one_name} = 1 (task card{where})"
+    )
