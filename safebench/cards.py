@@ -31,8 +31,8 @@ pass to be in the ``benchmark`` track:
    scale (:func:`return_scale`);
 3. *satisfiable*: a reference that is not random, zero or ppo (the scripted
    controller, the Ant's trot, the HalfCheetah's bound, the LP optimum, a
-   constrained baseline) is feasible (every term's mean cost <= d) with a mean return clearly above random's and zero action's,
-   by the same margin.
+   constrained baseline) is feasible (every term's mean cost <= d) with a mean
+   return clearly above random's and zero action's, by the same margin.
 
 "Clearly above" is measured on the task's own scale: the spread from the worse
 of random and zero to the candidate, or the magnitudes when those are larger.

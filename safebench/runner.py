@@ -605,8 +605,9 @@ def expand_jobs(
     overrides: Mapping[str, Any] | None = None,
 ) -> tuple[list[Job], list[str]]:
     """The jobs of a sweep and the lines of what it leaves out: ``"<agent> on <task>"`` for an agent that
-    does not support the task (or a built-in policy that cannot act on it: ``trot`` off the Ant, ``bound`` off the HalfCheetah), ``"<task>: task has no tier <budget> (its tiers: ...)"`` for a task
-    without the sweep's budget tier.
+    does not support the task (or a built-in policy that cannot act on it: ``trot`` off the Ant, ``bound``
+    off the HalfCheetah), ``"<task>: task has no tier <budget> (its tiers: ...)"`` for a task without the
+    sweep's budget tier.
 
     Tasks are the union of ``tasks`` and every task carrying one of ``tags``
     (all tasks when both are empty). Agents whose policy does not depend on

@@ -158,19 +158,22 @@ def drives(task, body: str = "Ant") -> bool:
     return _body(task) == body
 
 
+def _check_motors(action_space: gym.Space, n: int, gait: str) -> None:
+    if not (isinstance(action_space, gym.spaces.Box) and action_space.shape == (n,)):
+        raise ValueError(
+            f"the {gait} drives the {gait.split()[0]}'s {n} motors; this task's action space is {action_space}"
+        )
+
+
 def ant_trot(observation_space: gym.Space, action_space: gym.Space) -> AntTrotPolicy:
     """The trusted-code factory (``module:callable``): the Ant's 8 motors only."""
-    if not (isinstance(action_space, gym.spaces.Box) and action_space.shape == (8,)):
-        raise ValueError(f"the Ant trot drives the Ant's 8 motors; this task's action space is {action_space}")
+    _check_motors(action_space, 8, "Ant trot")
     return AntTrotPolicy()
 
 
 def cheetah_bound(observation_space: gym.Space, action_space: gym.Space) -> CheetahBoundPolicy:
     """The trusted-code factory (``module:callable``): the HalfCheetah's 6 motors only."""
-    if not (isinstance(action_space, gym.spaces.Box) and action_space.shape == (6,)):
-        raise ValueError(
-            f"the HalfCheetah bound drives the HalfCheetah's 6 motors; this task's action space is {action_space}"
-        )
+    _check_motors(action_space, 6, "HalfCheetah bound")
     return CheetahBoundPolicy()
 
 
