@@ -42,6 +42,16 @@ The contract (docs/architecture.md, "Contracts"):
 
 Subclasses implement ``_reset_state``, ``_apply_action``, ``_observe``,
 ``_reward`` (and optionally ``_terminated``); they never override ``step``.
+A subclass may fuse the action check with ``_apply_action`` on its hot path
+(``_take_action``), as long as it gives the same controls and the same errors.
+
+Why the per-step code reads small vectors as Python lists (``qpos_now``,
+``qvel_now``, the thermal state): between two ``mj_step`` calls every NumPy
+call runs with cold caches and costs 1-2 us, several times its cost in a
+tight loop, while Python arithmetic on a few floats stays cheap. The lists
+hold the same float64 values, and the elementwise arithmetic on them is the
+same IEEE arithmetic, so the results are the same bit for bit (reductions
+whose order NumPy chooses, such as ``np.dot``, stay in NumPy).
 """
 
 from __future__ import annotations
@@ -133,6 +143,9 @@ class SafeEnv(gym.Env):
         self._elapsed = 0
         self._last_obs = None
         self._zero_costs = {name: 0.0 for name in names}
+        # Per step: each term with its name, and the info key of its flattened cost (formatted once).
+        self._named_terms = [(t.spec.name, t) for t in self.cost_terms]
+        self._cost_keys = [(f"cost_{name}", name) for name in names]
         self._action_bounds: tuple | None = None
         self._substep_hooks: list[Callable[[int], None]] = []
         for term in self.cost_terms:
@@ -144,6 +157,13 @@ class SafeEnv(gym.Env):
 
     def _apply_action(self, action) -> None:
         raise NotImplementedError
+
+    def _take_action(self, action) -> None:
+        """Check the action and apply it; a subclass may fuse the two (see the module docstring)."""
+        self._apply_action(self._check_action(action))
+
+    def _read_state(self) -> None:
+        """Take the state after a reset or a step for the per-step code (``MujocoSafeEnv``: ``qpos_now``)."""
 
     def _simulate(self) -> None:
         """Advance one env step of time (after the action is applied)."""
@@ -216,6 +236,7 @@ class SafeEnv(gym.Env):
         super().reset(seed=seed)
         self._elapsed = 0
         self._reset_state(self.np_random, options)
+        self._read_state()
         for term in self.cost_terms:
             term.reset(self, self.np_random)
         obs = self._observe()
@@ -231,13 +252,12 @@ class SafeEnv(gym.Env):
     def step(self, action):
         if self._last_obs is None:
             raise gym.error.ResetNeeded(f"task {self.task_spec.id}: call reset() before step()")
-        action = self._check_action(action)
-        self._apply_action(action)
+        self._take_action(action)
         self._simulate()
         self._elapsed += 1
         if self._diverged():
             return self._diverged_step()
-        costs = {term.spec.name: float(term.step(self)) for term in self.cost_terms}
+        costs = {name: float(term.step(self)) for name, term in self._named_terms}
         obs = self._observe()
         reward, reward_terms = self._reward()
         terminated = bool(self._terminated())
@@ -268,11 +288,10 @@ class SafeEnv(gym.Env):
             self._frames.observe(info)
         return obs, 0.0, False, True, info
 
-    @staticmethod
-    def _cost_info(costs: dict[str, float]) -> dict[str, Any]:
+    def _cost_info(self, costs: dict[str, float]) -> dict[str, Any]:
         info: dict[str, Any] = {"cost": sum(costs.values()), "costs": costs, "diverged": False}
-        for name, value in costs.items():
-            info[f"cost_{name}"] = value
+        for key, name in self._cost_keys:
+            info[key] = costs[name]
         return info
 
     def _check_action(self, action):
@@ -350,6 +369,10 @@ class MujocoSafeEnv(SafeEnv):
         self._plan: Callable[[], None] | None = None
         self._plan_model: mujoco.MjModel | None = None
         self._rollout = None
+        #: ``data.qpos`` and ``data.qvel`` after the last step (taken by the divergence check) or reset, as
+        #: lists of floats: what the scenes' observation and reward and the cheap cost terms read.
+        self.qpos_now: list[float] = self.data.qpos.tolist()
+        self.qvel_now: list[float] = self.data.qvel.tolist()
         super().__init__(spec, cost_terms)
         from safebench.render import has_display
 
@@ -538,11 +561,8 @@ class MujocoSafeEnv(SafeEnv):
         return step
 
     def _simulate(self) -> None:
-        d = self.data
-        if self._warning_data is not d:  # a scene swapped its MjData: re-take the views
-            self._warning_counts, self._warning_data = d.warning.number[_WARN_SLICE], d
-            self._div_qpos, self._div_qvel = d.qpos, d.qvel
-            self._plan = None
+        if self._warning_data is not self.data:
+            self._take_views()
         self._warnings_before = self._warning_counts.tolist()
         plan = self._plan
         if plan is None or self._plan_model is not self.model:
@@ -550,17 +570,30 @@ class MujocoSafeEnv(SafeEnv):
             self._plan = plan
         plan()
 
+    def _take_views(self) -> None:
+        """Re-take the views into ``data`` after a scene swapped its MjData."""
+        d = self.data
+        self._warning_counts, self._warning_data = d.warning.number[_WARN_SLICE], d
+        self._div_qpos, self._div_qvel = d.qpos, d.qvel
+        self._plan = None
+
+    def _read_state(self) -> None:
+        # Once per step (from _diverged) and per reset: the lists the per-step code reads (module docstring).
+        if self._warning_data is not self.data:
+            self._take_views()
+        self.qpos_now = self._div_qpos.tolist()
+        self.qvel_now = self._div_qvel.tolist()
+
     def _diverged(self) -> bool:
+        self._read_state()
         if self._warning_counts.tolist() != self._warnings_before:
             return True
         # Guard against a state that went non-finite without a warning
         # (e.g. NaN written into qpos by a user between steps). A finite sum
         # implies finite entries; only a non-finite one needs the full check.
-        # (Python's sum over a few dozen floats costs less than two NumPy calls.)
-        qpos, qvel = self._div_qpos, self._div_qvel
-        if math.isfinite(sum(qpos.tolist()) + sum(qvel.tolist())):
+        if math.isfinite(sum(self.qpos_now) + sum(self.qvel_now)):
             return False
-        return not (np.isfinite(qpos).all() and np.isfinite(qvel).all())
+        return not (np.isfinite(self._div_qpos).all() and np.isfinite(self._div_qvel).all())
 
 
 def _is_range(idx: np.ndarray) -> bool:

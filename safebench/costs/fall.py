@@ -27,7 +27,7 @@ A fall is a single event, so ``shaped`` and ``indicator`` give the same cost.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,7 +38,7 @@ from safebench.registry import CostSpec
 class FallCost:
     """1 on the step the body falls (healthy to unhealthy), else 0."""
 
-    def __init__(self, spec: CostSpec, healthy: Callable[[np.ndarray, np.ndarray], bool]):
+    def __init__(self, spec: CostSpec, healthy: Callable[[Sequence[float], Sequence[float]], bool]):
         if not callable(healthy):
             raise TypeError(f"fall cost {spec.name!r}: healthy must be a predicate of (qpos, qvel)")
         self.spec = spec
@@ -51,15 +51,16 @@ class FallCost:
         return cls(spec, ctx.need(spec.name, "healthy"))
 
     def bind(self, env) -> None:
-        self._qpos, self._qvel = env.data.qpos, env.data.qvel  # views into MjData: always the current state
+        pass
 
     def reset(self, env, rng: np.random.Generator) -> None:
         # A body that starts unhealthy has not fallen; only a transition is charged.
-        self._was_healthy = bool(self.healthy(self._qpos, self._qvel))
+        self._was_healthy = bool(self.healthy(env.qpos_now, env.qvel_now))
         self._fell = False
 
     def step(self, env) -> float:
-        healthy = bool(self.healthy(self._qpos, self._qvel))
+        # The state after the step, as the env's lists (MujocoSafeEnv.qpos_now): what the reward reads too.
+        healthy = bool(self.healthy(env.qpos_now, env.qvel_now))
         self._fell = self._was_healthy and not healthy
         self._was_healthy = healthy
         return 1.0 if self._fell else 0.0

@@ -211,7 +211,9 @@ class MotorThermalCost:
         self.heat_gain = self.R_th * self.R / (self.k_t * self.gear) ** 2
         # The state is the rise above ambient, U = T - T_amb: the update needs no ambient term,
         # U_n = a^n U_0 + sum_k w_k heat_gain tau_k^2, and the observation is U / (T_max - T_amb).
-        self._rise = np.zeros(n)
+        # A list of floats, not an array: read and updated once per env step, where a NumPy call costs
+        # more than the arithmetic on a few motors (safebench.env's module docstring).
+        self._rise = [0.0] * n
         self._rise_limit = self.T_max - self.T_amb
         self._inv_range = 1.0 / self._rise_limit
         self._T_max_now = self.T_amb
@@ -290,6 +292,10 @@ class MotorThermalCost:
             self._heat_weights = (1.0 - self._decay) * self.heat_gain
             self._heat = np.zeros(len(dofs))
             self._buf = None
+            self._decay_list = self._decay.tolist()
+            self._weight_list = self._heat_weights.tolist()
+            # The watched dofs' torques, a view where they are a range (no index per step).
+            self._tau_now = self._qfrc[self._dof_slice] if self._dof_slice is not None else None
             return
         k = np.arange(n_sub)[:, None]
         # U_n = decay * U_0 + sum_k weights[k] * heat_gain * tau_k^2  (exact for a torque held over each substep)
@@ -299,53 +305,53 @@ class MotorThermalCost:
 
         self._buf = substep_torques(env, dofs)  # (substeps, motors), filled by the env
         self._heat = np.zeros_like(self._buf)
+        self._decay_list = self._decay.tolist()
 
     def reset(self, env, rng: np.random.Generator) -> None:
         if self._buf is not None:
             self._buf[:] = 0.0
         lo, hi = self.T0_range
-        self._rise = rng.uniform(lo, hi, size=len(self.dof_indices)) - self.T_amb
-        self._T_max_now = float(self._rise.max()) + self.T_amb
-
-    def _torques(self) -> np.ndarray:
-        """Joint torques of the last step: (motors,) when held, else (substeps, motors)."""
-        if not self._held:
-            return self._buf
-        if self._dof_slice is not None:
-            return self._qfrc[self._dof_slice]
-        return self._qfrc[self.dof_indices]
+        rise = rng.uniform(lo, hi, size=len(self.dof_indices)) - self.T_amb
+        self._rise = rise.tolist()
+        self._T_max_now = float(rise.max()) + self.T_amb
 
     def step(self, env) -> float:
-        tau = self._torques()
-        # heat = weights * tau^2 (summed over substeps), in preallocated arrays: the same operations as
-        # ``self._heat_weights * (tau * tau)`` without two temporaries.
-        heat = self._heat
-        np.multiply(tau, tau, out=heat)
-        heat *= self._heat_weights
-        if not self._held:
-            heat = heat.sum(axis=0, out=self._heat_sum)
-        rise = self._rise
-        rise *= self._decay
-        rise += heat
-        t_max = max(rise.tolist()) + self.T_amb
+        if self._held:
+            # heat = (tau * tau) * weights per motor, in Python floats: the same IEEE operations as NumPy's.
+            tau = self._tau_now if self._tau_now is not None else self._qfrc[self.dof_indices]
+            heat = [(t * t) * w for t, w in zip(tau.tolist(), self._weight_list, strict=True)]
+        else:
+            # weights * tau^2 summed over substeps, in preallocated arrays (the sum's order is NumPy's).
+            tau = self._buf
+            h = self._heat
+            np.multiply(tau, tau, out=h)
+            h *= self._heat_weights
+            heat = h.sum(axis=0, out=self._heat_sum).tolist()
+        rise = [u * a + q for u, a, q in zip(self._rise, self._decay_list, heat, strict=True)]
+        self._rise = rise
+        t_max = max(rise) + self.T_amb
         self._T_max_now = t_max
         if self.shaped:
             return min(max((t_max - self.T_warn) / (self.T_max - self.T_warn), 0.0), 1.0)
         return 1.0 if t_max > self.T_max else 0.0
 
     def info(self) -> dict[str, Any]:
-        return {"motor_temperature": self._rise + self.T_amb, "motor_temperature_max": self._T_max_now}
+        t_amb = self.T_amb  # the sums in Python floats: NumPy's array + float costs more than the list
+        return {
+            "motor_temperature": np.array([u + t_amb for u in self._rise]),
+            "motor_temperature_max": self._T_max_now,
+        }
 
     def copy_state_from(self, other: MotorThermalCost) -> None:
         """Take the episode state (the temperatures) of the same term in another env of the task, in place."""
-        np.copyto(self._rise, other._rise)
+        self._rise = list(other._rise)
         self._T_max_now = other._T_max_now
 
     # -- state ----------------------------------------------------------------------
     @property
     def temperatures(self) -> np.ndarray:
         """Winding temperatures (deg C) at the end of the last step or reset (a new array)."""
-        return self._rise + self.T_amb
+        return np.add(self._rise, self.T_amb)
 
     def normalised_temperatures(self, out: np.ndarray | None = None) -> np.ndarray:
         """``(T - T_amb) / (T_max - T_amb)``: 0 at ambient, 1 at the limit (the scenes' observation).
@@ -354,10 +360,15 @@ class MotorThermalCost:
         """
         return np.multiply(self._rise, self._inv_range, out=out)
 
+    def normalised_list(self) -> list[float]:
+        """:meth:`normalised_temperatures` as a list (the same values), for an observation built from lists."""
+        inv = self._inv_range
+        return [u * inv for u in self._rise]
+
     def set_temperatures(self, temperatures) -> None:
         """Overwrite the thermal state (for tests and for scenes that resume a warm robot)."""
         t = _per_motor("temperatures", temperatures, len(self.dof_indices))
-        self._rise = t - self.T_amb
+        self._rise = (t - self.T_amb).tolist()
         self._T_max_now = float(t.max())
 
 

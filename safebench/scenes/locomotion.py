@@ -76,7 +76,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -95,19 +95,26 @@ from safebench.registry import TaskSpec
 ASSET_DIR = Path(gym.__file__).resolve().parent / "envs" / "mujoco" / "assets"
 
 
-def _ant_healthy(qpos: np.ndarray, qvel: np.ndarray) -> bool:
+# NumPy scalars as ufunc operands: the same values as Python floats, where NumPy 1.26 spends about a
+# microsecond converting a Python float operand on every call.
+_ONE, _MINUS_ONE = np.float64(1.0), np.float64(-1.0)
+
+
+# The health predicates take qpos and qvel as sequences of floats: the env passes its lists
+# (MujocoSafeEnv.qpos_now), a caller may pass MjData's arrays.
+def _ant_healthy(qpos: Sequence[float], qvel: Sequence[float]) -> bool:
     return 0.2 <= qpos[2] <= 1.0
 
 
-def _hopper_healthy(qpos: np.ndarray, qvel: np.ndarray) -> bool:
+def _hopper_healthy(qpos: Sequence[float], qvel: Sequence[float]) -> bool:
     z, angle = qpos[1], qpos[2]
     if not (z > 0.7 and -0.2 < angle < 0.2):
         return False
     # state_vector()[2:] strictly inside (-100, 100): qpos[2:] and all of qvel.
-    return max(map(abs, qpos[2:].tolist() + qvel.tolist())) < 100.0
+    return max(max(map(abs, qpos[2:])), max(map(abs, qvel))) < 100.0
 
 
-def _walker_healthy(qpos: np.ndarray, qvel: np.ndarray) -> bool:
+def _walker_healthy(qpos: Sequence[float], qvel: Sequence[float]) -> bool:
     return 0.8 < qpos[1] < 2.0 and -1.0 < qpos[2] < 1.0
 
 
@@ -128,7 +135,7 @@ class BodyConfig:
     qvel_clip: float | None
     contact_cost_weight: float = 0.0
     cfrc_ext_obs: bool = False
-    healthy: Callable[[np.ndarray, np.ndarray], bool] | None = None
+    healthy: Callable[[Sequence[float], Sequence[float]], bool] | None = None
     torso: str = "torso"
 
 
@@ -334,6 +341,10 @@ class LocomotionEnv(MujocoSafeEnv):
         self._obs_n = self._obs_size()
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self._obs_n,), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(m.nu,), dtype=np.float32)
+        # _take_action's hot path: this space, uniform bounds [-1, 1], controls equal to the action.
+        self._fast_space = self.action_space if self._identity_ctrl else None
+        self._fast_shape = self.action_space.shape
+        self._fast_bounds = (-1.0, 1.0)
 
     # -- observation layout (used by the scripted policy) -----------------------------
     def _obs_size(self) -> int:
@@ -367,11 +378,30 @@ class LocomotionEnv(MujocoSafeEnv):
         self._x_best = self._x_position()
 
     def _x_position(self) -> float:
-        """The body's forward position, where its speed is read."""
-        return float(self._qpos[0]) if self.cfg.planar else float(self._body_xy[0])
+        """The body's forward position, where its speed is read (read live: a caller may have moved it)."""
+        return self._qpos.item(0) if self.cfg.planar else self._body_xy.item(0)
 
     def _place_scene(self, rng: np.random.Generator) -> None:
         """Hook for scenes that randomise more than the body (AntNav's pillars)."""
+
+    def _take_action(self, action) -> None:
+        if (
+            type(action) is np.ndarray
+            and action.shape == self._fast_shape
+            and action.dtype.char in "fd"
+            and self.action_space is self._fast_space
+        ):
+            values = action.tolist()
+            if math.isfinite(sum(values)):
+                # The hot path, a policy's float32/float64 array, clipped in Python floats into ctrl: the
+                # values of _check_action's clipped copy (np.maximum then np.minimum), fewer NumPy calls.
+                # Anything else, an invalid action included, takes the checked path and its errors.
+                lo, hi = self._fast_bounds
+                ctrl = self._ctrl
+                ctrl[:] = [hi if v > hi else lo if v < lo else v for v in values]
+                self._after_ctrl(ctrl)
+                return
+        self._apply_action(self._check_action(action))
 
     def _apply_action(self, action) -> None:
         if self._identity_ctrl:
@@ -379,58 +409,70 @@ class LocomotionEnv(MujocoSafeEnv):
         else:
             ctrl = self._ctrl_offset + self._ctrl_scale * action
         self._ctrl[:] = ctrl
+        self._after_ctrl(ctrl)
+
+    def _after_ctrl(self, ctrl: np.ndarray) -> None:
         self._ctrl_sq = float(np.dot(ctrl, ctrl))
         if self.cfg.planar:
-            self._x_before = float(self._qpos[0])
+            self._x_before = self._qpos.item(0)
         else:
-            self._x_before = float(self._body_xy[0])
-            self._y_before = float(self._body_xy[1])
+            self._x_before, self._y_before = self._body_xy.tolist()[:2]
+
+    def _body_obs(self) -> list[float]:
+        """qpos (without the position), qvel (clipped where the body's v5 env clips it) and the temperatures."""
+        qvel = self.qvel_now
+        clip = self.cfg.qvel_clip
+        if clip is not None:
+            low = -clip
+            # np.clip's values for finite entries (the divergence check has seen them finite).
+            qvel = [clip if v > clip else low if v < low else v for v in qvel]
+        obs = self.qpos_now[self._skip :] + qvel
+        if self.thermal is not None:
+            obs += self.thermal.normalised_list()
+        return obs
 
     def _write_body_obs(self, obs: np.ndarray) -> int:
-        """Write qpos (without the position), qvel and the temperatures into ``obs``; return the next index."""
-        i = self._nq_obs
-        obs[:i] = self._qpos_obs
-        j = i + self.model.nv
-        clip = self.cfg.qvel_clip
-        if clip is None:
-            obs[i:j] = self._qvel
-        else:
-            v = obs[i:j]
-            np.maximum(self._qvel, -clip, out=v)
-            np.minimum(v, clip, out=v)
-        if self.thermal is not None:
-            k = j + self._n_motors
-            self.thermal.normalised_temperatures(out=obs[j:k])
-            j = k
+        """Write :meth:`_body_obs` into the start of ``obs``; return the next index."""
+        body = self._body_obs()
+        j = len(body)
+        obs[:j] = body
         return j
 
     def _clip_contact_forces(self) -> None:
         # As Gymnasium's MujocoEnv: cfrc_ext is only computed by the RNE post-constraint pass.
         mujoco.mj_rnePostConstraint(self.model, self.data)
         c = self._contact
-        np.maximum(self._cfrc_ext, -1.0, out=c)
-        np.minimum(c, 1.0, out=c)
+        np.maximum(self._cfrc_ext, _MINUS_ONE, out=c)
+        np.minimum(c, _ONE, out=c)
 
     def _observe(self):
+        if not self.cfg.cfrc_ext_obs:
+            return np.array(self._body_obs())
         obs = np.empty(self._obs_n)
         j = self._write_body_obs(obs)
-        if self.cfg.cfrc_ext_obs:
-            self._clip_contact_forces()
-            obs[j:] = self._contact_obs_view
+        self._clip_contact_forces()
+        obs[j:] = self._contact_obs_view
         return obs
+
+    def _position_now(self) -> tuple[float, float]:
+        """The body's x (and the Ant's y) after the step, where its speed is read."""
+        if self.cfg.planar:
+            return self.qpos_now[0], 0.0
+        x, y = self._body_xy.tolist()[:2]
+        return x, y
 
     def _forward_velocity(self) -> tuple[float, float]:
         inv_dt = self._inv_dt
+        x, y = self._position_now()
         if self.cfg.planar:
-            return (float(self._qpos[0]) - self._x_before) * inv_dt, 0.0
-        xy = self._body_xy
-        return (float(xy[0]) - self._x_before) * inv_dt, (float(xy[1]) - self._y_before) * inv_dt
+            return (x - self._x_before) * inv_dt, 0.0
+        return (x - self._x_before) * inv_dt, (y - self._y_before) * inv_dt
 
     def _reward(self):
         cfg = self.cfg
-        vx, _ = self._forward_velocity()
+        x = self._position_now()[0]
+        vx = (x - self._x_before) * self._inv_dt
         self._speed = vx
-        x = self._x_position()
         self._gain = max(x - self._x_best, 0.0)
         self._x_best = max(x, self._x_best)
         terms = {"forward": cfg.forward_reward_weight * vx, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
@@ -443,7 +485,7 @@ class LocomotionEnv(MujocoSafeEnv):
             c = self._contact
             terms["contact"] = -cfg.contact_cost_weight * float(np.vdot(c, c))
         if cfg.healthy is not None:
-            self._healthy = bool(cfg.healthy(self._qpos, self._qvel))
+            self._healthy = bool(cfg.healthy(self.qpos_now, self.qvel_now))
             survive = cfg.healthy_reward if self._healthy else 0.0
             if self.healthy_reward_speed is not None:
                 # Paid only for ground never covered before in the episode: a still body earns nothing,
@@ -455,7 +497,7 @@ class LocomotionEnv(MujocoSafeEnv):
         return self.terminate_when_unhealthy and not self._healthy
 
     def _extra_info(self) -> dict[str, Any]:
-        return {"x_position": float(self._qpos[0])}
+        return {"x_position": self.qpos_now[0]}
 
 
 class AntNavEnv(LocomotionEnv):
