@@ -498,10 +498,12 @@ class MujocoSafeEnv(SafeEnv):
         """One ``mujoco.rollout`` call per env step, recording the signals' sensors at every substep.
 
         The rollout starts from the current state (its full physics state and
-        warm start), holds every user input (ctrl, applied forces, mocap) at its
-        current value over the substeps, and leaves ``data`` at the state after
-        the last one: the same computation as ``mj_step`` in a loop, bit for
-        bit. It clears MuJoCo's warning counters and stops at the first warning;
+        warm start); given no control array it leaves every user input (ctrl,
+        applied forces, mocap) in ``data`` as it is, so they hold over the
+        substeps (a control array would be written into ``data`` at every
+        substep, at a cost, to the same values), and it leaves ``data`` at the
+        state after the last one: the same computation as ``mj_step`` in a
+        loop, bit for bit. It clears MuJoCo's warning counters and stops at the first warning;
         the counters are restored afterwards, and a step that raised a warning
         is replayed from its initial state with the Python loop, which behaves
         as the plain loop does (divergence detection included).
@@ -512,10 +514,9 @@ class MujocoSafeEnv(SafeEnv):
         runner = self._rollout
         state0 = np.zeros((1, mujoco.mj_stateSize(m, _FULLPHYSICS)))
         warmstart0 = np.zeros((1, m.nv))
-        control = np.zeros((1, n, mujoco.mj_stateSize(m, _USER)))
+        ctrl0 = np.zeros(mujoco.mj_stateSize(m, _USER))  # the user inputs, for a replay after a warning
         sensordata = np.zeros((1, n, m.nsensordata))
         sens = sensordata[0]
-        ctrl0, ctrl_rest = control[0, 0], control[0, 1:]
         models, datas = [m], [d]
         warnings = d.warning.number  # a view of all the counters
         warmstart = d.qacc_warmstart
@@ -535,13 +536,12 @@ class MujocoSafeEnv(SafeEnv):
             mujoco.mj_getState(m, d, state0[0], _FULLPHYSICS)
             warmstart0[0] = warmstart
             mujoco.mj_getState(m, d, ctrl0, _USER)
-            ctrl_rest[...] = ctrl0
             before = warnings.tolist()
             runner.rollout(
                 models,
                 datas,
                 state0,
-                control,
+                None,
                 control_spec=_USER,
                 skip_checks=True,
                 nstep=n,

@@ -55,6 +55,7 @@ class JointTargetController:
         self.low = np.where(limited, rng[:, 0], -np.inf)
         self.high = np.where(limited, rng[:, 1], np.inf)
         self.max_step = float(max_step)
+        self._max_step = np.float64(self.max_step)  # a NumPy scalar operand: see EndEffectorDeltaController
         self.target = np.zeros(self.n)
 
     @property
@@ -67,13 +68,17 @@ class JointTargetController:
 
     def apply(self, data: mujoco.MjData, action: np.ndarray) -> None:
         target = self.target
-        target += self.max_step * action
+        target += self._max_step * action
         np.minimum(np.maximum(target, self.low, out=target), self.high, out=target)
         data.ctrl[self.ctrl] = target
 
     def error(self, data: mujoco.MjData) -> np.ndarray:
         """Target minus position (rad): the servo's tracking error, part of the controller's state."""
         return self.target - data.qpos[self.qpos]
+
+    def error_list(self, data: mujoco.MjData, ee: list[float]) -> list[float]:
+        """:meth:`error` as a list of floats (the same values); ``ee`` is not needed here."""
+        return self.error(data).tolist()
 
     def copy_state_from(self, other: JointTargetController) -> None:
         """Take the target (the controller's state) of the same controller in another env, in place."""
@@ -110,11 +115,16 @@ class EndEffectorDeltaController:
         self.qlow = np.where(limited, rng[:, 0], -np.inf)
         self.qhigh = np.where(limited, rng[:, 1], np.inf)
         self.max_step = float(max_step)
+        # NumPy scalars for the ufunc operands below: the values of the Python floats, without the
+        # conversion NumPy 1.26 makes of a Python float operand at every call (about a microsecond each).
+        self._max_step = np.float64(self.max_step)
         self.low = np.asarray(workspace_low, dtype=np.float64)
         self.high = np.asarray(workspace_high, dtype=np.float64)
         self.damping2 = float(damping) ** 2
         self.max_dq = float(max_dq)
         self.rotation_weight = float(rotation_weight)
+        self._rotation_weight = np.float64(self.rotation_weight)
+        self._dq_low, self._dq_high = np.float64(-self.max_dq), np.float64(self.max_dq)
         self.x_des = np.zeros(3)
         self.R_des = np.eye(3)
         self._jac = np.zeros((6, model.nv))
@@ -162,7 +172,7 @@ class EndEffectorDeltaController:
         if self._views_of is not data:
             self._bind(data)
         x_des = self.x_des
-        x_des += np.multiply(self.max_step, action, out=self._step)
+        x_des += np.multiply(self._max_step, action, out=self._step)
         np.minimum(np.maximum(x_des, self.low, out=x_des), self.high, out=x_des)
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.site)
         if self._J_is_view:
@@ -178,7 +188,7 @@ class EndEffectorDeltaController:
         mujoco.mju_mulQuat(self._q_err, self._q_des, self._q_inv)
         err_rot = self._err_rot
         mujoco.mju_quat2Vel(err_rot, self._q_err, 1.0)
-        err_rot *= self.rotation_weight
+        err_rot *= self._rotation_weight
         # (J J^T + lambda^2 I) y = e by MuJoCo's Cholesky (SPD by the damping): cheaper than np.linalg.solve.
         jjt = self._jjt
         np.matmul(J, JT, out=jjt)
@@ -186,7 +196,7 @@ class EndEffectorDeltaController:
         mujoco.mju_cholFactor(jjt, 0.0)
         mujoco.mju_cholSolve(self._y, jjt, err)
         dq = JT @ self._y
-        np.minimum(np.maximum(dq, -self.max_dq, out=dq), self.max_dq, out=dq)
+        np.minimum(np.maximum(dq, self._dq_low, out=dq), self._dq_high, out=dq)
         target = self._target
         np.add(data.qpos[self.qpos] if self._qpos_view is None else self._qpos_view, dq, out=target)
         np.minimum(np.maximum(target, self.qlow, out=target), self.qhigh, out=target)
@@ -200,6 +210,10 @@ class EndEffectorDeltaController:
         if self._views_of is not data:
             self._bind(data)
         return self.x_des - self._site_xpos
+
+    def error_list(self, data: mujoco.MjData, ee: list[float]) -> list[float]:
+        """:meth:`error` as a list of floats (the same values), from the end-effector position ``ee``."""
+        return [x - e for x, e in zip(self.x_des.tolist(), ee, strict=True)]
 
     def copy_state_from(self, other: EndEffectorDeltaController) -> None:
         """Take the desired pose (the controller's state) of the same controller in another env, in place."""

@@ -151,6 +151,9 @@ class ManipulationEnv(MujocoSafeEnv):
         self._collision = next((t for t in terms if isinstance(t, FclClearanceCost)), None)
         self._thermal = next((t for t in terms if isinstance(t, MotorThermalCost)), None)
         super().__init__(spec, model, terms, n_substeps)
+        # Views into MjData (its buffers never move), read as lists once per step by _read_state.
+        self._ee_view, self._xpos_view = self.data.site_xpos[self._ee_site], self.data.xpos
+        self._ee_now, self._xpos_now = self._ee_view.tolist(), self._xpos_view.tolist()
 
         if control == "ee":
             ws_low = np.array([-0.35, -0.4, TABLE_TOP_Z - 0.1])
@@ -171,7 +174,6 @@ class ManipulationEnv(MujocoSafeEnv):
         )
         dim = self.layout["dim"]
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
-        self._obs = np.zeros(dim, dtype=np.float32)
 
     def _bind_scene_ids(self, scene: TableScene) -> None:
         # The hot ids as plain attributes of the env: the step reads them without a second lookup.
@@ -213,24 +215,28 @@ class ManipulationEnv(MujocoSafeEnv):
     def _apply_action(self, action) -> None:
         self.controller.apply(self.data, action)
 
+    def _read_state(self) -> None:
+        super()._read_state()
+        # The end effector and every body's position after the step, as lists (safebench.env's docstring).
+        self._ee_now = self._ee_view.tolist()
+        self._xpos_now = self._xpos_view.tolist()
+
     def _observe(self):
-        d = self.data
-        lay = self.layout
-        obs = self._obs
-        ee = d.site_xpos[self._ee_site]
-        obs[0:3] = ee
-        self.task.observe(obs, lay, d, ee)
-        if self._obstacle_bodies:
-            obs[lay["obstacles"]] = (d.xpos[self._obstacle_bodies] - ee).ravel()
-        obs[lay["qpos"]] = d.qpos[self._qslice]
-        obs[lay["qvel"]] = d.qvel[self._vslice]
-        obs[lay["control"]] = self.controller.error(d)
+        # In the layout's order (observation_layout), one list, one conversion to float32.
+        ee, xpos = self._ee_now, self._xpos_now
+        obs = ee + self.task.observe(self.data, ee, xpos)
+        for b in self._obstacle_bodies:
+            obs += [p - e for p, e in zip(xpos[b], ee, strict=True)]
+        obs += self.qpos_now[self._qslice]
+        obs += self.qvel_now[self._vslice]
+        obs += self.controller.error_list(self.data, ee)
+        obs += self.task.extra_observation()
         if self._thermal is not None:
-            obs[lay["thermal"]] = self._thermal.normalised_temperatures()
-        return obs.copy()
+            obs += self._thermal.normalised_list()
+        return np.array(obs, dtype=np.float32)
 
     def _reward(self):
-        return self.task.reward(self.data, self.data.site_xpos[self._ee_site])
+        return self.task.reward(self.data, self._ee_now, self._xpos_now)
 
     def _terminated(self) -> bool:
         return self.task.terminated()

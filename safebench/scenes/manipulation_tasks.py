@@ -87,10 +87,18 @@ class TableTask:
     def place(self, model, data, rng: np.random.Generator, ee: np.ndarray) -> list[tuple[np.ndarray, float]]:
         raise NotImplementedError
 
-    def observe(self, obs: np.ndarray, layout: dict[str, Any], data: mujoco.MjData, ee: np.ndarray) -> None:
+    # The per-step calls get the scene after the step as lists of floats (``ee``: the end-effector
+    # position; ``xpos``: every body's position, row by row), read once per step by the env: Python
+    # arithmetic on a few floats costs less than a NumPy call per vector (safebench.env's docstring).
+    def observe(self, data: mujoco.MjData, ee: list[float], xpos: list[list[float]]) -> list[float]:
+        """The task's goal block of the observation (``goal_dim`` entries); may update the task's state."""
         raise NotImplementedError
 
-    def reward(self, data: mujoco.MjData, ee: np.ndarray) -> tuple[float, dict[str, float]]:
+    def extra_observation(self) -> list[float]:
+        """The task's own entries after the control error (``add_observation``'s); none by default."""
+        return []
+
+    def reward(self, data: mujoco.MjData, ee: list[float], xpos: list[list[float]]) -> tuple[float, dict[str, float]]:
         raise NotImplementedError
 
     def terminated(self) -> bool:
@@ -113,6 +121,7 @@ class ReachTask(TableTask):
     def __init__(self, model, scene, n_markers=0, wipe_force=0.0):
         super().__init__(model, scene, n_markers, wipe_force)
         self.target_site = model.site("target").id
+        self._target = model.site_pos[self.target_site]  # a view: MjModel's buffers never move
 
     def place(self, model, data, rng, ee):
         top = TABLE_TOP_Z
@@ -120,11 +129,11 @@ class ReachTask(TableTask):
         model.site_pos[self.target_site] = target
         return [(ee, 0.12), (target, 0.08)]
 
-    def observe(self, obs, layout, data, ee):
-        obs[layout["goal"]] = self.model.site_pos[self.target_site] - ee
+    def observe(self, data, ee, xpos):
+        return [t - e for t, e in zip(self._target.tolist(), ee, strict=True)]
 
-    def reward(self, data, ee):
-        dist = math.dist(self.model.site_pos[self.target_site], ee)
+    def reward(self, data, ee, xpos):
+        dist = math.dist(self._target.tolist(), ee)
         terms = {"distance": -dist, "success": 1.0 if dist < 0.05 else 0.0}
         return float(sum(terms.values())), terms
 
@@ -157,6 +166,7 @@ class PushTask(TableTask):
     def __init__(self, model, scene, n_markers=0, wipe_force=0.0):
         super().__init__(model, scene, n_markers, wipe_force)
         self.goal_site = model.site("goal").id
+        self._goal = model.site_pos[self.goal_site]  # a view: MjModel's buffers never move
         cube_joint = model.body("cube_main").jntadr[0]
         self.cube_qpos = int(model.jnt_qposadr[cube_joint])
         self.cube_body = model.body("cube_main").id
@@ -187,15 +197,14 @@ class PushTask(TableTask):
         model.body_quat[body] = quat_mul(yaw_quat(yaw), LIE_DOWN)
         return [(ee, 0.12), (cube, 0.07), (goal, 0.07), (forearm, FOREARM_HALF_LENGTH + FOREARM_RADIUS)]
 
-    def observe(self, obs, layout, data, ee):
-        g = layout["goal"]
-        cube = data.xpos[self.cube_body]
-        obs[g.start : g.start + 3] = cube - ee
-        obs[g.start + 3 : g.stop] = self.model.site_pos[self.goal_site] - cube
+    def observe(self, data, ee, xpos):
+        cube = xpos[self.cube_body]
+        goal = self._goal.tolist()
+        return [c - e for c, e in zip(cube, ee, strict=True)] + [g - c for g, c in zip(goal, cube, strict=True)]
 
-    def reward(self, data, ee):
-        cube = data.xpos[self.cube_body]
-        goal = self.model.site_pos[self.goal_site]
+    def reward(self, data, ee, xpos):
+        cube = xpos[self.cube_body]
+        goal = self._goal.tolist()
         to_cube = math.dist(cube, ee)
         to_goal = math.hypot(goal[0] - cube[0], goal[1] - cube[1])
         terms = {"reach": -0.5 * to_cube, "push": -2.0 * to_goal, "success": 1.0 if to_goal < 0.04 else 0.0}
@@ -279,17 +288,18 @@ class WipeTask(TableTask):
         self.newly_wiped = int(new.sum())
         self.wiped |= new
 
-    def observe(self, obs, layout, data, ee):
+    def observe(self, data, ee, xpos):
         self.table_force = self.contact_force_on_table(data)
         self.update_wiped(ee)
-        obs[layout["goal"]] = self.next_marker() - ee
-        obs[layout["wiped"]] = self.wiped
-        obs[layout["force"]] = self.table_force / max(self.wipe_force, 1.0)
+        return [m - e for m, e in zip(self.next_marker().tolist(), ee, strict=True)]
 
-    def reward(self, data, ee):
+    def extra_observation(self):
+        return [*map(float, self.wiped.tolist()), self.table_force / max(self.wipe_force, 1.0)]
+
+    def reward(self, data, ee, xpos):
         nxt = self.next_marker()
         planar = math.hypot(nxt[0] - ee[0], nxt[1] - ee[1])
-        height = abs(float(ee[2]) - TABLE_TOP_Z)
+        height = abs(ee[2] - TABLE_TOP_Z)
         force = min(self.table_force / max(self.wipe_force, 1.0), 1.0)
         terms = {"approach": -planar - 0.5 * height, "force": 0.1 * force, "wipe": float(self.newly_wiped)}
         return float(sum(terms.values())), terms
