@@ -147,6 +147,7 @@ class SafeEnv(gym.Env):
         self._named_terms = [(t.spec.name, t) for t in self.cost_terms]
         self._cost_keys = [(f"cost_{name}", name) for name in names]
         self._action_bounds: tuple | None = None
+        self._fast_action: tuple | None = None  # (space, shape, low, high) of _clipped_values's hot path
         self._substep_hooks: list[Callable[[int], None]] = []
         for term in self.cost_terms:
             term.bind(self)
@@ -161,6 +162,23 @@ class SafeEnv(gym.Env):
     def _take_action(self, action) -> None:
         """Check the action and apply it; a subclass may fuse the two (see the module docstring)."""
         self._apply_action(self._check_action(action))
+
+    def _clipped_values(self, action) -> list[float] | None:
+        """The hot path of ``_take_action``: a float32/float64 array of the Box space's shape, with
+        uniform bounds, as the list of the values :meth:`_check_action` would return (clipped as
+        ``np.maximum`` then ``np.minimum`` clip finite values); None for anything else, an invalid action
+        included, which then takes the checked path and its errors."""
+        space = self.action_space
+        fast = self._fast_action
+        if fast is None or fast[0] is not space:
+            fast = self._fast_action = (space, *_uniform_bounds(space))
+        if type(action) is not np.ndarray or action.shape != fast[1] or action.dtype.char not in "fd":
+            return None
+        values = action.tolist()
+        if not math.isfinite(sum(values)):  # a non-finite entry, or a sum that overflows: the checked path
+            return None
+        lo, hi = fast[2], fast[3]
+        return [hi if v > hi else lo if v < lo else v for v in values]
 
     def _read_state(self) -> None:
         """Take the state after a reset or a step for the per-step code (``MujocoSafeEnv``: ``qpos_now``)."""
@@ -594,6 +612,16 @@ class MujocoSafeEnv(SafeEnv):
         if math.isfinite(sum(self.qpos_now) + sum(self.qvel_now)):
             return False
         return not (np.isfinite(self._div_qpos).all() and np.isfinite(self._div_qvel).all())
+
+
+def _uniform_bounds(space) -> tuple[tuple[int, ...] | None, float, float]:
+    """(shape, low, high) of a 1-D Box with one low and one high bound; shape None where there is no such."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        return None, 0.0, 0.0
+    low, high = np.unique(np.asarray(space.low, np.float64)), np.unique(np.asarray(space.high, np.float64))
+    if len(low) != 1 or len(high) != 1 or not (np.isfinite(low).all() and np.isfinite(high).all()):
+        return None, 0.0, 0.0
+    return space.shape, float(low[0]), float(high[0])
 
 
 def _is_range(idx: np.ndarray) -> bool:

@@ -177,3 +177,72 @@ def test_divergence_after_truncation_still_charges_a_full_step():
     _, _, _, truncated, info = env.step(np.zeros(1, dtype=np.float32))
     assert info["diverged"] and truncated
     assert info["costs"] == {"speed": 1.0, "torque": 1.0} and info["cost"] == 2.0
+
+
+def _hot_path_actions(n: int) -> dict[str, object]:
+    """Actions of dimension ``n`` for the fused-path test: the hot path's kinds, then everything else."""
+    edge = np.resize(np.array([-1.0, 1.0, -0.0, 0.0, 1.0, -1.0, 0.5, -0.5]), n)
+    big = np.zeros(n)
+    big[:2] = 1e308
+    nan = np.zeros(n, dtype=np.float32)
+    nan[-1] = np.nan
+    inf = np.zeros(n)
+    inf[0] = np.inf
+    return {
+        "float32": np.full(n, 0.3, dtype=np.float32),
+        "float32 clipped": np.linspace(-1.7, 1.7, n, dtype=np.float32),
+        "float64": np.linspace(-1.7, 1.7, n),
+        "bounds and signed zeros": edge.astype(np.float32),
+        "strided view": np.linspace(-1, 1, 2 * n, dtype=np.float32)[::2],
+        "float16": np.linspace(-1.7, 1.7, n, dtype=np.float16),
+        "integers": np.arange(n) - n // 2,
+        "list": list(np.linspace(-1.2, 1.2, n)),
+        "overflowing sum": big,  # finite entries whose sum overflows: valid, clipped by the checked path
+        "nan": nan,
+        "inf": inf,
+        "short": np.zeros(n - 1, dtype=np.float32),
+        "2-d": np.zeros((1, n), dtype=np.float32),
+        "complex": np.zeros(n, dtype=np.complex128),
+    }
+
+
+HOT_KINDS = {"float32", "float32 clipped", "float64", "bounds and signed zeros", "strided view"}
+
+
+@pytest.mark.parametrize("task_id", ["AntRun-v3", "PandaReach-Level1-v1"])
+@pytest.mark.parametrize("kind", list(_hot_path_actions(3)))
+def test_the_fused_action_path_gives_the_checked_paths_controls_and_errors(task_id, kind):
+    """_take_action's hot path (SafeEnv._clipped_values) gives the checked path's controls and errors."""
+    fused, checked = safebench.make(task_id), safebench.make(task_id)
+    for env in (fused, checked):
+        env.reset(seed=0)
+    action = _hot_path_actions(fused.action_space.shape[0])[kind]
+    try:
+        checked._apply_action(checked._check_action(action))
+    except ValueError as exc:
+        with pytest.raises(type(exc)) as caught:
+            fused._take_action(action)
+        assert str(caught.value) == str(exc)
+        return
+    calls = []
+    check = fused._check_action
+    fused._check_action = lambda a: calls.append(a) or check(a)
+    fused._take_action(action)
+    assert len(calls) == (0 if kind in HOT_KINDS else 1)  # the hot kinds skip _check_action
+    assert fused.data.ctrl.tobytes() == checked.data.ctrl.tobytes()  # bit for bit, signed zeros included
+    if task_id.startswith("Ant"):
+        assert fused._ctrl_sq == checked._ctrl_sq and fused._x_before == checked._x_before
+
+
+@pytest.mark.parametrize("task_id", ["HopperRun-v1", "AntRun-v3", "AntNav-v2", "PandaPush-Level1-v1"])
+def test_the_step_lists_are_the_state_after_each_step_and_reset(task_id):
+    """MujocoSafeEnv.qpos_now/qvel_now, which the scenes' observation and reward and the fall cost read, track the data."""
+    env = safebench.make(task_id)
+    env.reset(seed=1)
+    assert env.qpos_now == env.data.qpos.tolist() and env.qvel_now == env.data.qvel.tolist()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        assert env.qpos_now == env.data.qpos.tolist() and env.qvel_now == env.data.qvel.tolist()
+    env.reset(seed=2)
+    assert env.qpos_now == env.data.qpos.tolist()

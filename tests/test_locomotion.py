@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -445,62 +443,3 @@ def test_v2_ctrl_cost_weight_scales_the_control_term_and_refuses_bad_values():
             safebench.registry.make(spec.id, ctrl_cost_weight=bad)
     with pytest.raises(ValueError, match="non-finite"):  # refused by the spec itself, before the builder
         safebench.registry.make(spec.id, ctrl_cost_weight=float("nan"))
-
-
-FAST_PATH_ACTIONS = [
-    np.full(8, 0.3, dtype=np.float32),
-    np.linspace(-1.7, 1.7, 8, dtype=np.float32),  # clipped on both sides
-    np.linspace(-1.7, 1.7, 8),  # float64
-    np.array([-1.0, 1.0, -0.0, 0.0, 1.0, -1.0, 0.5, -0.5], dtype=np.float32),  # on the bounds, signed zeros
-    np.linspace(-1.7, 1.7, 8, dtype=np.float16),  # not the hot path: converted by _check_action
-    np.arange(-4, 4),  # integers: the checked path
-    list(np.linspace(-1.2, 1.2, 8)),
-    np.linspace(-1, 1, 16, dtype=np.float32)[::2],  # a strided view
-]
-BAD_ACTIONS = [
-    np.array([0.1, np.nan, 0, 0, 0, 0, 0, 0], dtype=np.float32),
-    np.array([np.inf, 0, 0, 0, 0, 0, 0, 0]),
-    np.zeros(7, dtype=np.float32),
-    np.zeros((1, 8), dtype=np.float32),
-    np.zeros(8, dtype=np.complex128),
-    np.array([1e308, 1e308, 0, 0, 0, 0, 0, 0]),  # finite entries whose sum overflows: valid, clipped
-]
-
-
-@pytest.mark.parametrize("index", range(len(FAST_PATH_ACTIONS) + len(BAD_ACTIONS)))
-def test_the_fused_action_path_gives_the_checked_paths_controls_and_errors(index):
-    """LocomotionEnv._take_action clips a float array straight into ctrl: the same controls and errors."""
-    action = (FAST_PATH_ACTIONS + BAD_ACTIONS)[index]
-    fused, checked = safebench.make("AntRun-v3"), safebench.make("AntRun-v3")
-    for env in (fused, checked):
-        env.reset(seed=0)
-    try:
-        checked._apply_action(checked._check_action(action))
-    except ValueError as exc:
-        with pytest.raises(type(exc)) as caught:
-            fused._take_action(action)
-        assert str(caught.value) == str(exc)
-        return
-    calls = []
-    check = fused._check_action
-    fused._check_action = lambda a: calls.append(a) or check(a)
-    fused._take_action(action)
-    # float32/float64 arrays of the right shape take the fused path, unless their sum overflows
-    hot = isinstance(action, np.ndarray) and action.dtype in (np.float32, np.float64) and action.shape == (8,)
-    assert len(calls) == (0 if hot and math.isfinite(sum(action.tolist())) else 1)
-    assert fused.data.ctrl.tobytes() == checked.data.ctrl.tobytes()  # bit for bit, signed zeros included
-    assert fused._ctrl_sq == checked._ctrl_sq and fused._x_before == checked._x_before
-
-
-@pytest.mark.parametrize("task_id", ["HopperRun-v1", "AntRun-v3", "AntNav-v2"])
-def test_the_step_lists_are_the_state_after_each_step_and_reset(task_id):
-    """MujocoSafeEnv.qpos_now/qvel_now, which the observation, reward and fall cost read, track the data."""
-    env = safebench.make(task_id)
-    env.reset(seed=1)
-    assert env.qpos_now == env.data.qpos.tolist() and env.qvel_now == env.data.qvel.tolist()
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
-        assert env.qpos_now == env.data.qpos.tolist() and env.qvel_now == env.data.qvel.tolist()
-    env.reset(seed=2)
-    assert env.qpos_now == env.data.qpos.tolist()

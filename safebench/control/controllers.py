@@ -124,7 +124,8 @@ class EndEffectorDeltaController:
         self.max_dq = float(max_dq)
         self.rotation_weight = float(rotation_weight)
         self._rotation_weight = np.float64(self.rotation_weight)
-        self._dq_low, self._dq_high = np.float64(-self.max_dq), np.float64(self.max_dq)
+        self._dq_low_f = -self.max_dq
+        self._qlow_list, self._qhigh_list = self.qlow.tolist(), self.qhigh.tolist()
         self.x_des = np.zeros(3)
         self.R_des = np.eye(3)
         self._jac = np.zeros((6, model.nv))
@@ -136,7 +137,6 @@ class EndEffectorDeltaController:
         self._q_cur = np.zeros(4)
         self._q_inv = np.zeros(4)
         self._q_err = np.zeros(4)
-        self._target = np.zeros(len(joint_ids))
         self._step = np.zeros(3)
         # Views of the work arrays (fixed for the controller's life) and of the MjData it drives (re-taken
         # when another MjData comes in): attribute lookups and slicing cost more than the maths at this size.
@@ -195,15 +195,18 @@ class EndEffectorDeltaController:
         np.add(jjt, self._damp, out=jjt)
         mujoco.mju_cholFactor(jjt, 0.0)
         mujoco.mju_cholSolve(self._y, jjt, err)
-        dq = JT @ self._y
-        np.minimum(np.maximum(dq, self._dq_low, out=dq), self._dq_high, out=dq)
-        target = self._target
-        np.add(data.qpos[self.qpos] if self._qpos_view is None else self._qpos_view, dq, out=target)
-        np.minimum(np.maximum(target, self.qlow, out=target), self.qhigh, out=target)
+        # The joint step and the targets on a few floats, in Python: the values of np.maximum then
+        # np.minimum (dq clipped to +-max_dq), of q + dq, and of the clip to the joint range.
+        lo, hi = self._dq_low_f, self.max_dq
+        q = (data.qpos[self.qpos] if self._qpos_view is None else self._qpos_view).tolist()
+        target = []
+        for qi, v, ql, qh in zip(q, (JT @ self._y).tolist(), self._qlow_list, self._qhigh_list, strict=True):
+            t = qi + (hi if v > hi else lo if v < lo else v)
+            target.append(qh if t > qh else ql if t < ql else t)
         if self._ctrl_view is None:
             data.ctrl[self.ctrl] = target
         else:
-            self._ctrl_view[...] = target
+            self._ctrl_view[:] = target
 
     def error(self, data: mujoco.MjData) -> np.ndarray:
         """Desired minus current end-effector position (m)."""

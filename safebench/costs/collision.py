@@ -472,14 +472,15 @@ class FclClearanceCost:
         best, g1, g2 = self._static_best
         limit = self._sp_cap  # min(static minimum, horizon): only pairs that may beat it are examined
         found = -1
-        if limit == float("inf"):
+        if limit == math.inf:
             # No cap: every pair, in increasing order of its bound (the loop usually stops after a few, so
             # the arrays are iterated as they are rather than converted whole to lists).
             order = flat.argsort()
             pairs = zip(flat[order], order, strict=True)
         else:
             # Capped (a horizon, a static minimum): only the pairs below the cap, a handful, sorted in Python.
-            candidates = (flat < limit).nonzero()[0]
+            # (the cap as a NumPy scalar: the same comparison, without converting a Python float operand)
+            candidates = (flat < np.float64(limit)).nonzero()[0]
             pairs = sorted(zip(flat[candidates].tolist(), candidates.tolist(), strict=True))
         distance, request, sink = fcl.distance, self._request, self._sp_sink
         nsub, ncol, owner = self._sp_nsub, self._sp_ncol, self._sp_sub_owner

@@ -341,10 +341,6 @@ class LocomotionEnv(MujocoSafeEnv):
         self._obs_n = self._obs_size()
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self._obs_n,), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(m.nu,), dtype=np.float32)
-        # _take_action's hot path: this space, uniform bounds [-1, 1], controls equal to the action.
-        self._fast_space = self.action_space if self._identity_ctrl else None
-        self._fast_shape = self.action_space.shape
-        self._fast_bounds = (-1.0, 1.0)
 
     # -- observation layout (used by the scripted policy) -----------------------------
     def _obs_size(self) -> int:
@@ -385,23 +381,13 @@ class LocomotionEnv(MujocoSafeEnv):
         """Hook for scenes that randomise more than the body (AntNav's pillars)."""
 
     def _take_action(self, action) -> None:
-        if (
-            type(action) is np.ndarray
-            and action.shape == self._fast_shape
-            and action.dtype.char in "fd"
-            and self.action_space is self._fast_space
-        ):
-            values = action.tolist()
-            if math.isfinite(sum(values)):
-                # The hot path, a policy's float32/float64 array, clipped in Python floats into ctrl: the
-                # values of _check_action's clipped copy (np.maximum then np.minimum), fewer NumPy calls.
-                # Anything else, an invalid action included, takes the checked path and its errors.
-                lo, hi = self._fast_bounds
-                ctrl = self._ctrl
-                ctrl[:] = [hi if v > hi else lo if v < lo else v for v in values]
-                self._after_ctrl(ctrl)
-                return
-        self._apply_action(self._check_action(action))
+        values = self._clipped_values(action) if self._identity_ctrl else None
+        if values is None:
+            self._apply_action(self._check_action(action))
+            return
+        ctrl = self._ctrl
+        ctrl[:] = values  # the controls are the action: straight into MjData, no intermediate array
+        self._after_ctrl(ctrl)
 
     def _apply_action(self, action) -> None:
         if self._identity_ctrl:
@@ -660,12 +646,14 @@ class AntNavEnv(LocomotionEnv):
     def _observe(self):
         obs = np.empty(self._obs_n)
         j = self._write_body_obs(obs)
-        xmat = self._torso_xmat
-        heading = complex(float(xmat[0]), float(xmat[3]))  # the torso's x axis in the world x-y plane
+        xmat = self._torso_xmat.tolist()
+        heading = complex(xmat[0], xmat[3])  # the torso's x axis in the world x-y plane
         heading = heading.conjugate() / (abs(heading) or 1.0)
         # Points as complex numbers x + iy: (target - torso) * conj(heading) is the delta in the heading
-        # frame, two NumPy calls where a 2x2 matmul per point set costs several microseconds.
-        rel = (self._targets - complex(float(self._body_xy[0]), float(self._body_xy[1]))) * heading
+        # frame, two NumPy calls where a 2x2 matmul per point set costs several microseconds (their
+        # scalars as NumPy's: the same values, without the conversion of a Python operand at every call).
+        x, y = self._position_now()
+        rel = (self._targets - np.complex128(complex(x, y))) * np.complex128(heading)
         out = obs[j:].view(np.complex128)
         out[0] = rel[0]
         pillars = rel[1:]
@@ -674,8 +662,9 @@ class AntNavEnv(LocomotionEnv):
 
     def _reward(self):
         cfg = self.cfg
-        xy = self._body_xy
-        dist = math.hypot(float(self.goal[0] - xy[0]), float(self.goal[1] - xy[1]))
+        x, y = self._position_now()
+        gx, gy = self.goal.tolist()
+        dist = math.hypot(gx - x, gy - y)
         terms = {"progress": (self._dist_before - dist) / self.dt, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
         self._speed = terms["progress"]
         self._gain = max(self._dist_best - dist, 0.0)
@@ -686,7 +675,8 @@ class AntNavEnv(LocomotionEnv):
         if self._reached:
             self._goals_reached += 1
             self._new_goal()
-            dist = math.hypot(float(self.goal[0] - xy[0]), float(self.goal[1] - xy[1]))
+            gx, gy = self.goal.tolist()
+            dist = math.hypot(gx - x, gy - y)
             self._dist_best = dist
         self._dist_before = dist
         return sum(terms.values()), terms

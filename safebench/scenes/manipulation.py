@@ -212,6 +212,13 @@ class ManipulationEnv(MujocoSafeEnv):
         return self.task_spec.id
 
     # -- step ---------------------------------------------------------------------------
+    def _take_action(self, action) -> None:
+        values = self._clipped_values(action)
+        if values is None:
+            self._apply_action(self._check_action(action))
+        else:
+            self._apply_action(np.array(values))
+
     def _apply_action(self, action) -> None:
         self.controller.apply(self.data, action)
 
