@@ -429,7 +429,14 @@ class FclClearanceCost:
             world = data.geom_xpos[g] + np.einsum("sij,sj->si", data.geom_xmat[g].reshape(-1, 3, 3), self._sp_sub_local)
             self._sp_centres[0] = world.T
             # Only pairs whose sphere bound is below the cap can matter: the static minimum, or the horizon.
-            self._sp_cap = min(best[0], self.horizon if self.horizon is not None else float("inf"))
+            self._sp_cap = cap = min(best[0], self.horizon if self.horizon is not None else float("inf"))
+            # The same pairs by squared centre gaps, which skip a square root and a subtraction over every
+            # pair each step: bound = sqrt(gap^2) - rsum < cap needs gap^2 < (cap + rsum)^2. The 1e-9 m slack
+            # (far above the bound's rounding) makes it a superset; the bound itself then decides, as before.
+            if cap < math.inf:
+                reach = cap + self._sp_rsum + SPHERE_SLACK
+                self._sp_gap2_cap = np.where(reach > 0.0, reach * reach, -1.0).reshape(-1)
+                self._sp_rsum_flat = self._sp_rsum.reshape(-1)
             self._sp_stamp += 1  # every obstacle and static robot geom was just posed by the updates above
             self._sp_row_posed = [0] * len(self._sp_row_geoms)
             self._sp_col_posed = [self._sp_stamp] * len(self._sp_col_geoms)
@@ -466,22 +473,27 @@ class FclClearanceCost:
         rows = self._sp_row_xpos if self._sp_row_xpos is not None else xpos[self._sp_rows][:, :, None]
         gap, bound, flat = self._sp_gap, self._sp_bound, self._sp_flat
         np.subtract(rows, centres, out=gap)
-        np.einsum("ikj,ikj->ij", gap, gap, out=bound)
-        np.sqrt(bound, out=bound)
-        np.subtract(bound, self._sp_rsum, out=bound)  # a lower bound on each pair's distance
+        np.einsum("ikj,ikj->ij", gap, gap, out=bound)  # squared centre gaps
         best, g1, g2 = self._static_best
         limit = self._sp_cap  # min(static minimum, horizon): only pairs that may beat it are examined
         found = -1
         if limit == math.inf:
             # No cap: every pair, in increasing order of its bound (the loop usually stops after a few, so
             # the arrays are iterated as they are rather than converted whole to lists).
+            np.sqrt(bound, out=bound)
+            np.subtract(bound, self._sp_rsum, out=bound)  # a lower bound on each pair's distance
             order = flat.argsort()
             pairs = zip(flat[order], order, strict=True)
         else:
-            # Capped (a horizon, a static minimum): only the pairs below the cap, a handful, sorted in Python.
-            # (the cap as a NumPy scalar: the same comparison, without converting a Python float operand)
-            candidates = (flat < np.float64(limit)).nonzero()[0]
-            pairs = sorted(zip(flat[candidates].tolist(), candidates.tolist(), strict=True))
+            # Capped (a horizon, a static minimum): only the pairs that may be below the cap (refresh_obstacles),
+            # a handful or none, their bounds sqrt(gap^2) - rsum (np.sqrt's value) sorted in Python.
+            candidates = (flat < self._sp_gap2_cap).nonzero()[0]
+            if len(candidates):
+                rsum = self._sp_rsum_flat[candidates].tolist()
+                lower = [math.sqrt(g) - r for g, r in zip(flat[candidates].tolist(), rsum, strict=True)]
+                pairs = sorted(zip(lower, candidates.tolist(), strict=True))
+            else:
+                pairs = []
         distance, request, sink = fcl.distance, self._request, self._sp_sink
         nsub, ncol, owner = self._sp_nsub, self._sp_ncol, self._sp_sub_owner
         row_objects, col_objects = self._sp_row_objects, self._sp_col_objects
@@ -594,6 +606,8 @@ HORIZON_OVER_MARGIN = 2.0
 
 #: A static obstacle is covered by at most this many spheres (the per-step arrays grow with their number).
 MAX_COVERING_SPHERES = 8
+#: Metres added to the cap in the squared-gap prefilter of the sphere query: far above the rounding of a bound.
+SPHERE_SLACK = 1e-9
 
 
 def _covering_spheres(model: mujoco.MjModel, geom_id: int) -> tuple[np.ndarray, list[float]]:
