@@ -115,11 +115,12 @@ def breakdown(task_id: str, rounds: int = 200) -> dict:
         "env.step": lambda: env.step(zero),
         "physics (mj_step x n)": lambda: mujoco.mj_step(env.model, raw_data, nstep=env.n_substeps),
         "physics + substep hooks": env._simulate,
-        "action check": lambda: env._check_action(zero),
-        "controller": lambda: env._apply_action(zero),
+        "action (checked path)": lambda: env._check_action(zero),
+        "action (hot path) + controller": lambda: env._take_action(zero),
+        "state lists (qpos, qvel, bodies)": env._read_state,
+        "divergence check": env._diverged,
         "observation": env._observe,
         "reward": env._reward,
-        "divergence check": env._diverged,
     }
     for term in env.cost_terms:
         parts[f"cost {term.spec.name}"] = lambda term=term: term.step(env)
@@ -237,7 +238,7 @@ def main() -> None:
             print()
             print(f"{task_id}: median us per part of a zero-action step")
             for name, us in parts.items():
-                print(f"  {name:28s} {us:8.1f}")
+                print(f"  {name:34s} {us:8.1f}")
     if not args.no_robosuite:
         r = bench_robosuite(args.seconds)
         results["robosuite"] = r

@@ -178,7 +178,8 @@ class SafeEnv(gym.Env):
         if not math.isfinite(sum(values)):  # a non-finite entry, or a sum that overflows: the checked path
             return None
         lo, hi = fast[2], fast[3]
-        return [hi if v > hi else lo if v < lo else v for v in values]
+        # np.maximum then np.minimum return the bound on a tie (+0.0 for -0.0 against a bound of 0.0)
+        return [lo if v <= lo else hi if v >= hi else v for v in values]
 
     def _read_state(self) -> None:
         """Take the state after a reset or a step for the per-step code (``MujocoSafeEnv``: ``qpos_now``)."""
@@ -273,6 +274,7 @@ class SafeEnv(gym.Env):
         self._take_action(action)
         self._simulate()
         self._elapsed += 1
+        self._read_state()  # before _diverged, which a subclass may override: the lists are always fresh
         if self._diverged():
             return self._diverged_step()
         costs = {name: float(term.step(self)) for name, term in self._named_terms}
@@ -387,7 +389,7 @@ class MujocoSafeEnv(SafeEnv):
         self._plan: Callable[[], None] | None = None
         self._plan_model: mujoco.MjModel | None = None
         self._rollout = None
-        #: ``data.qpos`` and ``data.qvel`` after the last step (taken by the divergence check) or reset, as
+        #: ``data.qpos`` and ``data.qvel`` after the last step (taken right after the physics) or reset, as
         #: lists of floats: what the scenes' observation and reward and the cheap cost terms read.
         self.qpos_now: list[float] = self.data.qpos.tolist()
         self.qvel_now: list[float] = self.data.qvel.tolist()
@@ -596,14 +598,13 @@ class MujocoSafeEnv(SafeEnv):
         self._plan = None
 
     def _read_state(self) -> None:
-        # Once per step (from _diverged) and per reset: the lists the per-step code reads (module docstring).
+        # Once per step (after the physics) and per reset: the lists the per-step code reads (module docstring).
         if self._warning_data is not self.data:
             self._take_views()
         self.qpos_now = self._div_qpos.tolist()
         self.qvel_now = self._div_qvel.tolist()
 
     def _diverged(self) -> bool:
-        self._read_state()
         if self._warning_counts.tolist() != self._warnings_before:
             return True
         # Guard against a state that went non-finite without a warning
@@ -620,6 +621,8 @@ def _uniform_bounds(space) -> tuple[tuple[int, ...] | None, float, float]:
         return None, 0.0, 0.0
     low, high = np.unique(np.asarray(space.low, np.float64)), np.unique(np.asarray(space.high, np.float64))
     if len(low) != 1 or len(high) != 1 or not (np.isfinite(low).all() and np.isfinite(high).all()):
+        return None, 0.0, 0.0
+    if not low[0] < high[0]:  # a degenerate box: the checked path's clip
         return None, 0.0, 0.0
     return space.shape, float(low[0]), float(high[0])
 

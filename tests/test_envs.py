@@ -244,5 +244,22 @@ def test_the_step_lists_are_the_state_after_each_step_and_reset(task_id):
     for _ in range(20):
         env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
         assert env.qpos_now == env.data.qpos.tolist() and env.qvel_now == env.data.qvel.tolist()
+        if hasattr(env, "_ee_now"):  # manipulation: the end effector and the bodies too
+            assert env._ee_now == env.data.site_xpos[env._ee_site].tolist()
+            assert env._xpos_now == env.data.xpos.tolist()
     env.reset(seed=2)
     assert env.qpos_now == env.data.qpos.tolist()
+
+
+@pytest.mark.parametrize("bounds", [(0.0, 1.0), (-1.0, 0.0), (-1.0, 1.0), (-0.5, 2.0)])
+def test_the_hot_path_clips_ties_as_numpy_does(bounds):
+    """On a tie np.maximum/np.minimum return the bound (+0.0 for -0.0 against 0.0): so does the hot path."""
+    env = safebench.make("AntRun-v3")
+    n = env.action_space.shape[0]
+    env.action_space = gym.spaces.Box(*bounds, shape=(n,), dtype=np.float32)
+    lo, hi = bounds
+    values = np.resize(np.array([-0.0, 0.0, lo, hi, -lo, -hi, 0.5 * (lo + hi), 3.0]), n)
+    for dtype in (np.float32, np.float64):
+        action = values.astype(dtype)
+        expected = np.minimum(np.maximum(action.astype(np.float64), lo), hi)
+        assert np.array(env._clipped_values(action)).tobytes() == expected.tobytes()

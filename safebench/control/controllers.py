@@ -201,8 +201,8 @@ class EndEffectorDeltaController:
         q = (data.qpos[self.qpos] if self._qpos_view is None else self._qpos_view).tolist()
         target = []
         for qi, v, ql, qh in zip(q, (JT @ self._y).tolist(), self._qlow_list, self._qhigh_list, strict=True):
-            t = qi + (hi if v > hi else lo if v < lo else v)
-            target.append(qh if t > qh else ql if t < ql else t)
+            t = qi + (lo if v <= lo else hi if v >= hi else v)  # on a tie the bound, as NumPy's
+            target.append(ql if t <= ql else qh if t >= qh else t)
         if self._ctrl_view is None:
             data.ctrl[self.ctrl] = target
         else:

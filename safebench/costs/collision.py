@@ -606,7 +606,8 @@ HORIZON_OVER_MARGIN = 2.0
 
 #: A static obstacle is covered by at most this many spheres (the per-step arrays grow with their number).
 MAX_COVERING_SPHERES = 8
-#: Metres added to the cap in the squared-gap prefilter of the sphere query: far above the rounding of a bound.
+#: Metres added to the cap in the squared-gap prefilter of the sphere query: far above the rounding of a bound
+#: at scene sizes up to about a kilometre (the bound's rounding grows with the coordinates).
 SPHERE_SLACK = 1e-9
 
 

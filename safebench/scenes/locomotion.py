@@ -75,6 +75,7 @@ step: it needs an extra RNE pass per step for a term that small).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -111,7 +112,7 @@ def _hopper_healthy(qpos: Sequence[float], qvel: Sequence[float]) -> bool:
     if not (z > 0.7 and -0.2 < angle < 0.2):
         return False
     # state_vector()[2:] strictly inside (-100, 100): qpos[2:] and all of qvel.
-    return max(max(map(abs, qpos[2:])), max(map(abs, qvel))) < 100.0
+    return max(map(abs, itertools.chain(qpos[2:], qvel))) < 100.0
 
 
 def _walker_healthy(qpos: Sequence[float], qvel: Sequence[float]) -> bool:
@@ -318,7 +319,6 @@ class LocomotionEnv(MujocoSafeEnv):
         # than the few flops most of these lines do.
         d = self.data
         self._qpos, self._qvel, self._ctrl, self._cfrc_ext = d.qpos, d.qvel, d.ctrl, d.cfrc_ext
-        self._qpos_obs = d.qpos[self._skip :]
         self._torso_xpos = d.xpos[self.torso_id]
         # Where the free body's (Ant's) x-y position is read: the torso frame's xpos (Gymnasium v5's choice,
         # from the kinematics at the start of the last substep) or the root joint's qpos after the step.
@@ -336,7 +336,6 @@ class LocomotionEnv(MujocoSafeEnv):
         # Ant v5's contact cost reads cfrc_ext, which only the run tasks' observation computes.
         self._contact_cost = cfg.cfrc_ext_obs
         self._contact_obs_view = self._contact[1:].ravel()  # a view: rows are contiguous
-        self._nq_obs = m.nq - self._skip
         self._n_motors = 0 if self.thermal is None else len(self.thermal.dof_indices)
         self._obs_n = self._obs_size()
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self._obs_n,), dtype=np.float64)
@@ -411,7 +410,7 @@ class LocomotionEnv(MujocoSafeEnv):
         if clip is not None:
             low = -clip
             # np.clip's values for finite entries (the divergence check has seen them finite).
-            qvel = [clip if v > clip else low if v < low else v for v in qvel]
+            qvel = [low if v <= low else clip if v >= clip else v for v in qvel]
         obs = self.qpos_now[self._skip :] + qvel
         if self.thermal is not None:
             obs += self.thermal.normalised_list()
@@ -446,13 +445,6 @@ class LocomotionEnv(MujocoSafeEnv):
             return self.qpos_now[0], 0.0
         x, y = self._body_xy.tolist()[:2]
         return x, y
-
-    def _forward_velocity(self) -> tuple[float, float]:
-        inv_dt = self._inv_dt
-        x, y = self._position_now()
-        if self.cfg.planar:
-            return (x - self._x_before) * inv_dt, 0.0
-        return (x - self._x_before) * inv_dt, (y - self._y_before) * inv_dt
 
     def _reward(self):
         cfg = self.cfg

@@ -222,6 +222,10 @@ class ManipulationEnv(MujocoSafeEnv):
     def _apply_action(self, action) -> None:
         self.controller.apply(self.data, action)
 
+    def _take_views(self) -> None:
+        super()._take_views()
+        self._ee_view, self._xpos_view = self.data.site_xpos[self._ee_site], self.data.xpos
+
     def _read_state(self) -> None:
         super()._read_state()
         # The end effector and every body's position after the step, as lists (safebench.env's docstring).
