@@ -55,7 +55,7 @@ class JointTargetController:
         self.low = np.where(limited, rng[:, 0], -np.inf)
         self.high = np.where(limited, rng[:, 1], np.inf)
         self.max_step = float(max_step)
-        self._max_step = np.float64(self.max_step)  # a NumPy scalar operand: see EndEffectorDeltaController
+        self._low_list, self._high_list = self.low.tolist(), self.high.tolist()
         self.target = np.zeros(self.n)
 
     @property
@@ -66,10 +66,21 @@ class JointTargetController:
         self.target[:] = data.qpos[self.qpos]
         data.ctrl[self.ctrl] = self.target
 
-    def apply(self, data: mujoco.MjData, action: np.ndarray) -> None:
+    def apply(self, data: mujoco.MjData, action) -> None:
+        """``action``: the checked array, or its values as a list (the env's hot path)."""
+        # On a few floats, in Python: t + max_step * a, then NumPy's clip values (the bound on a tie).
+        step = self.max_step
+        values = action.tolist() if isinstance(action, np.ndarray) else action
         target = self.target
-        target += self._max_step * action
-        np.minimum(np.maximum(target, self.low, out=target), self.high, out=target)
+        target[:] = [
+            lo if t <= lo else hi if t >= hi else t
+            for t, lo, hi in zip(
+                [t + step * a for t, a in zip(target.tolist(), values, strict=True)],
+                self._low_list,
+                self._high_list,
+                strict=True,
+            )
+        ]
         data.ctrl[self.ctrl] = target
 
     def error(self, data: mujoco.MjData) -> np.ndarray:
@@ -115,14 +126,14 @@ class EndEffectorDeltaController:
         self.qlow = np.where(limited, rng[:, 0], -np.inf)
         self.qhigh = np.where(limited, rng[:, 1], np.inf)
         self.max_step = float(max_step)
-        # NumPy scalars for the ufunc operands below: the values of the Python floats, without the
-        # conversion NumPy 1.26 makes of a Python float operand at every call (about a microsecond each).
-        self._max_step = np.float64(self.max_step)
         self.low = np.asarray(workspace_low, dtype=np.float64)
         self.high = np.asarray(workspace_high, dtype=np.float64)
+        self._low_list, self._high_list = self.low.tolist(), self.high.tolist()
         self.damping2 = float(damping) ** 2
         self.max_dq = float(max_dq)
         self.rotation_weight = float(rotation_weight)
+        # A NumPy scalar as the ufunc operand below: the Python float's value, without the conversion NumPy
+        # 1.26 makes of a Python float operand at every call (about a microsecond).
         self._rotation_weight = np.float64(self.rotation_weight)
         self._dq_low_f = -self.max_dq
         self._qlow_list, self._qhigh_list = self.qlow.tolist(), self.qhigh.tolist()
@@ -137,7 +148,6 @@ class EndEffectorDeltaController:
         self._q_cur = np.zeros(4)
         self._q_inv = np.zeros(4)
         self._q_err = np.zeros(4)
-        self._step = np.zeros(3)
         # Views of the work arrays (fixed for the controller's life) and of the MjData it drives (re-taken
         # when another MjData comes in): attribute lookups and slicing cost more than the maths at this size.
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
@@ -165,15 +175,27 @@ class EndEffectorDeltaController:
         mujoco.mju_mat2Quat(self._q_des, data.site_xmat[self.site])
         data.ctrl[self.ctrl] = data.qpos[self.qpos]
 
-    def apply(self, data: mujoco.MjData, action: np.ndarray) -> None:
-        # np.minimum/np.maximum with out= instead of np.clip, cached views instead of attribute lookups: a
-        # few microseconds less per call, which matters at this size (the whole controller is a few tens of
+    def apply(self, data: mujoco.MjData, action) -> None:
+        """``action``: the checked array, or its values as a list (the env's hot path)."""
+        # Cached views instead of attribute lookups, and the small vectors in Python floats: a few
+        # microseconds less per call, which matters at this size (the whole controller is a few tens of
         # microseconds per control step). The arithmetic is the same, operation for operation.
         if self._views_of is not data:
             self._bind(data)
+        # The desired position on three floats, in Python: x + max_step * a, then the workspace clip with
+        # NumPy's values (np.maximum then np.minimum: the bound on a tie). ``action`` may be a list.
         x_des = self.x_des
-        x_des += np.multiply(self._max_step, action, out=self._step)
-        np.minimum(np.maximum(x_des, self.low, out=x_des), self.high, out=x_des)
+        step = self.max_step
+        values = action.tolist() if isinstance(action, np.ndarray) else action
+        x_des[:] = [
+            lo if x <= lo else hi if x >= hi else x
+            for x, lo, hi in zip(
+                [x + step * a for x, a in zip(x_des.tolist(), values, strict=True)],
+                self._low_list,
+                self._high_list,
+                strict=True,
+            )
+        ]
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.site)
         if self._J_is_view:
             J, JT = self._J, self._JT

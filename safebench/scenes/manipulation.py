@@ -217,7 +217,7 @@ class ManipulationEnv(MujocoSafeEnv):
         if values is None:
             self._apply_action(self._check_action(action))
         else:
-            self._apply_action(np.array(values))
+            self._apply_action(values)  # the controllers take the clipped values as a list
 
     def _apply_action(self, action) -> None:
         self.controller.apply(self.data, action)
