@@ -636,8 +636,7 @@ class AntNavEnv(LocomotionEnv):
 
     # -- observation and reward -----------------------------------------------------
     def _observe(self):
-        obs = np.empty(self._obs_n)
-        j = self._write_body_obs(obs)
+        obs = self._body_obs()
         xmat = self._torso_xmat.tolist()
         heading = complex(xmat[0], xmat[3])  # the torso's x axis in the world x-y plane
         heading = heading.conjugate() / (abs(heading) or 1.0)
@@ -645,12 +644,12 @@ class AntNavEnv(LocomotionEnv):
         # frame, two NumPy calls where a 2x2 matmul per point set costs several microseconds (their
         # scalars as NumPy's: the same values, without the conversion of a Python operand at every call).
         x, y = self._position_now()
-        rel = (self._targets - np.complex128(complex(x, y))) * np.complex128(heading)
-        out = obs[j:].view(np.complex128)
-        out[0] = rel[0]
-        pillars = rel[1:]
-        out[1:] = pillars[np.argsort(np.abs(pillars), kind="stable")]
-        return obs
+        rel = ((self._targets - np.complex128(complex(x, y))) * np.complex128(heading)).tolist()
+        # The goal, then the pillars nearest first: a stable sort by modulus, as NumPy's stable argsort of
+        # np.abs (both the C library's hypot of the parts).
+        for z in [rel[0], *sorted(rel[1:], key=abs)]:
+            obs += (z.real, z.imag)
+        return np.array(obs)
 
     def _reward(self):
         cfg = self.cfg
