@@ -52,7 +52,7 @@ class BodySpeedCost:
         self.xy_speed = bool(xy_speed)
         self.qpos_address = None if qpos_address is None else int(qpos_address)
         self.shaped = spec.mode == "shaped"
-        self._prev = np.zeros(2)
+        self._prev = [0.0, 0.0]  # floats, not an array: read once per step (safebench.env's docstring)
         self._speed = 0.0
 
     @classmethod
@@ -76,19 +76,21 @@ class BodySpeedCost:
         self._inv_dt = 1.0 / env.dt
 
     def reset(self, env, rng: np.random.Generator) -> None:
-        self._prev[:] = self._xy
+        self._prev = self._xy.tolist()
         self._speed = 0.0
 
     def step(self, env) -> float:
         # xpos is from the kinematics at the start of the last substep (one substep behind qpos);
         # v1 tasks read qpos after the step, the state the reward of their scenes reads too.
-        dx = float(self._xy[0] - self._prev[0])
+        xy = self._xy.tolist()
+        prev = self._prev
+        dx = xy[0] - prev[0]
         if self.xy_speed:
-            dy = float(self._xy[1] - self._prev[1])
+            dy = xy[1] - prev[1]
             speed = (dx * dx + dy * dy) ** 0.5 * self._inv_dt
         else:
             speed = dx * self._inv_dt
-        self._prev[:] = self._xy
+        self._prev = xy
         self._speed = speed
         if self.shaped:
             return min(max(speed / self.max_speed - 1.0, 0.0), 1.0)
@@ -99,5 +101,5 @@ class BodySpeedCost:
 
     def copy_state_from(self, other: BodySpeedCost) -> None:
         """Take the episode state (the body's position at the last step) of the same term in another env."""
-        np.copyto(self._prev, other._prev)
+        self._prev = list(other._prev)
         self._speed = other._speed
