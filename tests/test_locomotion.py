@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -443,3 +445,32 @@ def test_v2_ctrl_cost_weight_scales_the_control_term_and_refuses_bad_values():
             safebench.registry.make(spec.id, ctrl_cost_weight=bad)
     with pytest.raises(ValueError, match="non-finite"):  # refused by the spec itself, before the builder
         safebench.registry.make(spec.id, ctrl_cost_weight=float("nan"))
+
+
+def test_antnav_sorts_pillars_on_numpys_moduli_even_at_a_near_tie():
+    """The pillars' order is np.argsort(np.abs(...), kind="stable"), whose moduli may differ from Python's abs
+    by an ulp or two: a pillar placed a few ulp from another's distance must keep NumPy's order."""
+    env = safebench.make("AntNav-v2")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.zeros(env.action_space.shape, np.float32))
+    xm = env._torso_xmat.tolist()
+    heading = complex(xm[0], xm[3]).conjugate() / abs(complex(xm[0], xm[3]))
+    torso = complex(*env._body_xy.tolist()[:2])
+
+    def rel(targets):
+        return (targets - np.complex128(torso)) * np.complex128(heading)
+
+    first = rel(env._targets)[1]
+    mirror = torso + complex(first.imag, first.real) / heading  # pillar 2 at pillar 1's distance, mirrored
+    targets = env._targets.copy()
+    for dx, dy in itertools.product(range(-40, 41), repeat=2):  # nudge it until the two moduli disagree
+        targets[2] = complex(mirror.real + dx * np.spacing(mirror.real), mirror.imag + dy * np.spacing(mirror.imag))
+        pair = rel(targets)[1:3]
+        if np.argsort(np.abs(pair), kind="stable").tolist() != sorted(range(2), key=lambda k: abs(pair.tolist()[k])):
+            break
+    env._targets[:] = targets
+    obs = env._observe()
+    points = rel(env._targets)
+    expected = points[1:][np.argsort(np.abs(points[1:]), kind="stable")]
+    assert obs[-2 * env.n_pillars :].tobytes() == expected.view(np.float64).tobytes()

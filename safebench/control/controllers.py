@@ -67,7 +67,8 @@ class JointTargetController:
         data.ctrl[self.ctrl] = self.target
 
     def apply(self, data: mujoco.MjData, action) -> None:
-        """``action``: the checked array, or its values as a list (the env's hot path)."""
+        """``action``: a float64 array of ``n`` values (the env's checked action) or a list of ``n`` floats
+        (its hot path); the env checks the shape and the dtype first."""
         # On a few floats, in Python: t + max_step * a, then NumPy's clip values (the bound on a tie).
         step = self.max_step
         values = action.tolist() if isinstance(action, np.ndarray) else action
@@ -176,7 +177,8 @@ class EndEffectorDeltaController:
         data.ctrl[self.ctrl] = data.qpos[self.qpos]
 
     def apply(self, data: mujoco.MjData, action) -> None:
-        """``action``: the checked array, or its values as a list (the env's hot path)."""
+        """``action``: a float64 array of 3 values (the env's checked action) or a list of 3 floats (its
+        hot path); the env checks the shape and the dtype first."""
         # Cached views instead of attribute lookups, and the small vectors in Python floats: a few
         # microseconds less per call, which matters at this size (the whole controller is a few tens of
         # microseconds per control step). The arithmetic is the same, operation for operation.

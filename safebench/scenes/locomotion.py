@@ -644,10 +644,12 @@ class AntNavEnv(LocomotionEnv):
         # frame, two NumPy calls where a 2x2 matmul per point set costs several microseconds (their
         # scalars as NumPy's: the same values, without the conversion of a Python operand at every call).
         x, y = self._position_now()
-        rel = ((self._targets - np.complex128(complex(x, y))) * np.complex128(heading)).tolist()
-        # The goal, then the pillars nearest first: a stable sort by modulus, as NumPy's stable argsort of
-        # np.abs (both the C library's hypot of the parts).
-        for z in [rel[0], *sorted(rel[1:], key=abs)]:
+        points = (self._targets - np.complex128(complex(x, y))) * np.complex128(heading)
+        rel = points.tolist()
+        # The goal, then the pillars nearest first: a stable sort on NumPy's moduli (np.abs of complex128 is
+        # NumPy's own, within 2 ulp of Python's abs, so Python's could order two near-equal pillars otherwise).
+        moduli = np.abs(points[1:]).tolist()
+        for z in [rel[0], *[rel[1 + k] for k in sorted(range(len(moduli)), key=moduli.__getitem__)]]:
             obs += (z.real, z.imag)
         return np.array(obs)
 
