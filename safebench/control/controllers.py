@@ -39,6 +39,14 @@ def _contiguous(indices: Sequence[int]) -> slice | np.ndarray:
     return np.asarray(idx, dtype=np.intp)
 
 
+def _step_within(now: list[float], step: float, action, low: list[float], high: list[float]) -> list[float]:
+    """``now + step * action`` clipped to ``[low, high]``, on a few floats in Python: the values of NumPy's
+    ``+=`` then ``np.maximum`` and ``np.minimum`` (the bound on a tie). ``action``: an array or a list."""
+    values = action.tolist() if isinstance(action, np.ndarray) else action
+    moved = [x + step * a for x, a in zip(now, values, strict=True)]
+    return [lo if x <= lo else hi if x >= hi else x for x, lo, hi in zip(moved, low, high, strict=True)]
+
+
 class JointTargetController:
     """Delta joint-position targets: ``q_target += a * max_step``, clipped to the joint range."""
 
@@ -69,19 +77,8 @@ class JointTargetController:
     def apply(self, data: mujoco.MjData, action) -> None:
         """``action``: a float64 array of ``n`` values (the env's checked action) or a list of ``n`` floats
         (its hot path); the env checks the shape and the dtype first."""
-        # On a few floats, in Python: t + max_step * a, then NumPy's clip values (the bound on a tie).
-        step = self.max_step
-        values = action.tolist() if isinstance(action, np.ndarray) else action
         target = self.target
-        target[:] = [
-            lo if t <= lo else hi if t >= hi else t
-            for t, lo, hi in zip(
-                [t + step * a for t, a in zip(target.tolist(), values, strict=True)],
-                self._low_list,
-                self._high_list,
-                strict=True,
-            )
-        ]
+        target[:] = _step_within(target.tolist(), self.max_step, action, self._low_list, self._high_list)
         data.ctrl[self.ctrl] = target
 
     def error(self, data: mujoco.MjData) -> np.ndarray:
@@ -184,20 +181,8 @@ class EndEffectorDeltaController:
         # microseconds per control step). The arithmetic is the same, operation for operation.
         if self._views_of is not data:
             self._bind(data)
-        # The desired position on three floats, in Python: x + max_step * a, then the workspace clip with
-        # NumPy's values (np.maximum then np.minimum: the bound on a tie). ``action`` may be a list.
         x_des = self.x_des
-        step = self.max_step
-        values = action.tolist() if isinstance(action, np.ndarray) else action
-        x_des[:] = [
-            lo if x <= lo else hi if x >= hi else x
-            for x, lo, hi in zip(
-                [x + step * a for x, a in zip(x_des.tolist(), values, strict=True)],
-                self._low_list,
-                self._high_list,
-                strict=True,
-            )
-        ]
+        x_des[:] = _step_within(x_des.tolist(), self.max_step, action, self._low_list, self._high_list)
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.site)
         if self._J_is_view:
             J, JT = self._J, self._JT
