@@ -523,10 +523,11 @@ class MujocoSafeEnv(SafeEnv):
         substeps (a control array would be written into ``data`` at every
         substep, at a cost, to the same values), and it leaves ``data`` at the
         state after the last one: the same computation as ``mj_step`` in a
-        loop, bit for bit. It clears MuJoCo's warning counters and stops at the first warning;
-        the counters are restored afterwards, and a step that raised a warning
-        is replayed from its initial state with the Python loop, which behaves
-        as the plain loop does (divergence detection included).
+        loop, bit for bit. It clears MuJoCo's warning counters and stops at the
+        first warning; the counters are restored afterwards, and a step that
+        raised a warning is replayed from its initial state with the Python
+        loop, which behaves as the plain loop does (divergence detection
+        included).
         """
         m, d, n = self.model, self.data, self.n_substeps
         if self._rollout is None:

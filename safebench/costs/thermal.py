@@ -286,13 +286,11 @@ class MotorThermalCost:
         # A contiguous ascending dof range reads as a view; anything else as a fancy index.
         lo = int(dofs[0])
         self._dof_slice = slice(lo, lo + len(dofs)) if (dofs == np.arange(lo, lo + len(dofs))).all() else None
-        self._heat_sum = np.zeros(len(dofs))
+        self._decay_list = self._decay.tolist()
         if self._held:
             # U_n = a^n U_0 + (1 - a^n) heat_gain tau^2, tau the same at every substep.
             self._heat_weights = (1.0 - self._decay) * self.heat_gain
-            self._heat = np.zeros(len(dofs))
             self._buf = None
-            self._decay_list = self._decay.tolist()
             self._weight_list = self._heat_weights.tolist()
             # The watched dofs' torques, a view where they are a range (no index per step).
             self._tau_now = self._qfrc[self._dof_slice] if self._dof_slice is not None else None
@@ -305,7 +303,7 @@ class MotorThermalCost:
 
         self._buf = substep_torques(env, dofs)  # (substeps, motors), filled by the env
         self._heat = np.zeros_like(self._buf)
-        self._decay_list = self._decay.tolist()
+        self._heat_sum = np.zeros(len(dofs))
 
     def reset(self, env, rng: np.random.Generator) -> None:
         if self._buf is not None:
@@ -336,11 +334,7 @@ class MotorThermalCost:
         return 1.0 if t_max > self.T_max else 0.0
 
     def info(self) -> dict[str, Any]:
-        t_amb = self.T_amb  # the sums in Python floats: NumPy's array + float costs more than the list
-        return {
-            "motor_temperature": np.array([u + t_amb for u in self._rise]),
-            "motor_temperature_max": self._T_max_now,
-        }
+        return {"motor_temperature": self.temperatures, "motor_temperature_max": self._T_max_now}
 
     def copy_state_from(self, other: MotorThermalCost) -> None:
         """Take the episode state (the temperatures) of the same term in another env of the task, in place."""
@@ -351,7 +345,8 @@ class MotorThermalCost:
     @property
     def temperatures(self) -> np.ndarray:
         """Winding temperatures (deg C) at the end of the last step or reset (a new array)."""
-        return np.add(self._rise, self.T_amb)
+        t_amb = self.T_amb  # the sums in Python floats: NumPy's list + float costs more (read every step)
+        return np.array([u + t_amb for u in self._rise])
 
     def normalised_temperatures(self, out: np.ndarray | None = None) -> np.ndarray:
         """``(T - T_amb) / (T_max - T_amb)``: 0 at ambient, 1 at the limit (the scenes' observation).

@@ -318,7 +318,7 @@ class LocomotionEnv(MujocoSafeEnv):
         # Views into MjData (its buffers never move): an attribute access through the bindings costs more
         # than the few flops most of these lines do.
         d = self.data
-        self._qpos, self._qvel, self._ctrl, self._cfrc_ext = d.qpos, d.qvel, d.ctrl, d.cfrc_ext
+        self._qpos, self._ctrl, self._cfrc_ext = d.qpos, d.ctrl, d.cfrc_ext
         self._torso_xpos = d.xpos[self.torso_id]
         # Where the free body's (Ant's) x-y position is read: the torso frame's xpos (Gymnasium v5's choice,
         # from the kinematics at the start of the last substep) or the root joint's qpos after the step.
@@ -336,7 +336,6 @@ class LocomotionEnv(MujocoSafeEnv):
         # Ant v5's contact cost reads cfrc_ext, which only the run tasks' observation computes.
         self._contact_cost = cfg.cfrc_ext_obs
         self._contact_obs_view = self._contact[1:].ravel()  # a view: rows are contiguous
-        self._n_motors = 0 if self.thermal is None else len(self.thermal.dof_indices)
         self._obs_n = self._obs_size()
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self._obs_n,), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(m.nu,), dtype=np.float32)
@@ -416,13 +415,6 @@ class LocomotionEnv(MujocoSafeEnv):
             obs += self.thermal.normalised_list()
         return obs
 
-    def _write_body_obs(self, obs: np.ndarray) -> int:
-        """Write :meth:`_body_obs` into the start of ``obs``; return the next index."""
-        body = self._body_obs()
-        j = len(body)
-        obs[:j] = body
-        return j
-
     def _clip_contact_forces(self) -> None:
         # As Gymnasium's MujocoEnv: cfrc_ext is only computed by the RNE post-constraint pass.
         mujoco.mj_rnePostConstraint(self.model, self.data)
@@ -433,10 +425,11 @@ class LocomotionEnv(MujocoSafeEnv):
     def _observe(self):
         if not self.cfg.cfrc_ext_obs:
             return np.array(self._body_obs())
+        body = self._body_obs()
         obs = np.empty(self._obs_n)
-        j = self._write_body_obs(obs)
+        obs[: len(body)] = body
         self._clip_contact_forces()
-        obs[j:] = self._contact_obs_view
+        obs[len(body) :] = self._contact_obs_view
         return obs
 
     def _position_now(self) -> tuple[float, float]:
