@@ -569,7 +569,9 @@ class MujocoSafeEnv(SafeEnv):
                 initial_warmstart=warmstart0,
                 sensordata=sensordata,
             )
-            if warnings.any():  # the rollout stopped at a warning: redo the step as the loop would
+            # any() of the list, not ndarray.any(): a NumPy reduction costs several microseconds right after
+            # the physics (its caches cold), a few counters as a list about one.
+            if any(warnings.tolist()):  # the rollout stopped at a warning: redo the step as the loop would
                 # (MuJoCo prints the warning's message a second time: its counters are restored to their
                 # values before the step, and the auto-reset of a diverged state clears them anyway.)
                 warnings[:] = before

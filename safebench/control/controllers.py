@@ -30,6 +30,8 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from safebench.control import compiled
+
 
 def _contiguous(indices: Sequence[int]) -> slice | np.ndarray:
     """A slice when the indices are consecutive (a view, no fancy-index copy), else an index array."""
@@ -109,6 +111,7 @@ class EndEffectorDeltaController:
         damping: float = 0.05,
         max_dq: float = 0.3,
         rotation_weight: float = 0.5,
+        use_compiled: bool = True,
     ):
         if len(joint_ids) != len(actuator_ids) or not joint_ids:
             raise ValueError(f"end-effector controller: {len(joint_ids)} joints but {len(actuator_ids)} actuators")
@@ -154,6 +157,9 @@ class EndEffectorDeltaController:
         self._JT = self._J.T
         self._err_pos, self._err_rot = self._err[:3], self._err[3:]
         self._views_of: mujoco.MjData | None = None
+        #: Run the step compiled (control/compiled.py) where it is available; False: always the NumPy path.
+        self.use_compiled = bool(use_compiled)
+        self._compiled = None
 
     def _bind(self, data: mujoco.MjData) -> None:
         self._site_xpos = data.site_xpos[self.site]
@@ -162,6 +168,21 @@ class EndEffectorDeltaController:
         self._qpos_view = data.qpos[self.qpos] if isinstance(self.qpos, slice) else None
         self._ctrl_view = data.ctrl[self.ctrl] if isinstance(self.ctrl, slice) else None
         self._views_of = data
+        self._compiled = compiled.ee_step(self, data) if self.use_compiled else None
+        if self._compiled is not None and not self._compiled_agrees(data):
+            compiled.distrust("the compiled end-effector step disagrees with the NumPy path on this machine")
+            self._compiled = None
+
+    def _compiled_agrees(self, data: mujoco.MjData) -> bool:
+        """One step of each path from the same state, compared bit for bit; the state is restored after each."""
+        x_des, ctrl = self.x_des.copy(), data.ctrl.copy()
+        probe = [0.3, -0.7, 1.0]  # moves the target on every axis, to the workspace's bound where it is near
+        results = []
+        for run in (lambda: self._apply_numpy(data, probe), lambda: self._compiled(*probe)):
+            run()
+            results.append(b"".join(a.tobytes() for a in (self.x_des, data.ctrl, self._jjt, self._y, self._err)))
+            self.x_des[:], data.ctrl[:] = x_des, ctrl
+        return results[0] == results[1]
 
     @property
     def action_dim(self) -> int:
@@ -176,11 +197,18 @@ class EndEffectorDeltaController:
     def apply(self, data: mujoco.MjData, action) -> None:
         """``action``: a float64 array of 3 values (the env's checked action) or a list of 3 floats (its
         hot path); the env checks the shape and the dtype first."""
+        if self._views_of is not data:
+            self._bind(data)
+        if self._compiled is not None:  # the same step in one C call (control/compiled.py)
+            a0, a1, a2 = action.tolist() if isinstance(action, np.ndarray) else action
+            self._compiled(a0, a1, a2)
+            return
+        self._apply_numpy(data, action)
+
+    def _apply_numpy(self, data: mujoco.MjData, action) -> None:
         # Cached views instead of attribute lookups, and the small vectors in Python floats: a few
         # microseconds less per call, which matters at this size (the whole controller is a few tens of
         # microseconds per control step). The arithmetic is the same, operation for operation.
-        if self._views_of is not data:
-            self._bind(data)
         x_des = self.x_des
         x_des[:] = _step_within(x_des.tolist(), self.max_step, action, self._low_list, self._high_list)
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.site)

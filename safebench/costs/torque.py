@@ -81,15 +81,18 @@ class JointTorqueCost:
         ratio = self._ratio
         np.abs(self._buf, out=ratio)
         ratio *= self.inv_limits  # (substeps, joints)
-        if self.shaped:
-            worst = ratio.max(axis=1)
-            self._peak_ratio = float(worst.max())
-            # np.minimum/np.maximum and sum / n: the values of np.clip(...).mean(), without their wrappers.
-            over = np.subtract(worst, 1.0, out=worst)
-            np.minimum(np.maximum(over, 0.0, out=over), 1.0, out=over)
-            return float(np.add.reduce(over)) / len(over)
-        self._peak_ratio = float(ratio.max())
-        return 1.0 if self._peak_ratio > 1.0 else 0.0
+        peak = self._peak_ratio = float(ratio.max())  # NaN if any entry is: then no branch below returns early
+        if not self.shaped:
+            return 1.0 if peak > 1.0 else 0.0
+        if peak <= 1.0:
+            # No substep above the limit: every clipped excess below is +0.0, and so is their mean. Returned
+            # without the five NumPy calls, each of which costs microseconds right after the physics.
+            return 0.0
+        worst = ratio.max(axis=1)
+        # np.minimum/np.maximum and sum / n: the values of np.clip(...).mean(), without their wrappers.
+        over = np.subtract(worst, 1.0, out=worst)
+        np.minimum(np.maximum(over, 0.0, out=over), 1.0, out=over)
+        return float(np.add.reduce(over)) / len(over)
 
     def info(self) -> dict[str, Any]:
         # Peak |tau| / tau_max over the last step: > 1 means the limit was crossed.

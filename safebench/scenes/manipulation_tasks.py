@@ -234,14 +234,26 @@ class WipeTask(TableTask):
     def __init__(self, model, scene, n_markers=0, wipe_force=0.0):
         super().__init__(model, scene, n_markers, wipe_force)
         self.marker_sites = np.asarray([model.site(f"marker{k}").id for k in range(n_markers)], dtype=np.intp)
+        self._markers = [model.site_pos[s] for s in self.marker_sites]  # views: MjModel's buffers never move
+        #: Which markers are wiped. Only this class writes it (update_wiped, reset, copy_state_from), which
+        #: keeps the Python copies the per-step code reads beside it: the count, the next marker's index and
+        #: the observation's 0/1 entries (a NumPy reduction per step costs more than the whole update).
         self.wiped = np.zeros(n_markers, dtype=bool)
         self.newly_wiped = 0
         self.table_force = 0.0
+        self._sync_wiped()
+
+    def _sync_wiped(self) -> None:
+        flags = self.wiped.tolist()
+        self._n_wiped = sum(flags)
+        self._next = flags.index(False) if not all(flags) else self.n_markers - 1
+        self._wiped_obs = [float(f) for f in flags]
 
     def reset(self) -> None:
         self.wiped[:] = False
         self.newly_wiped = 0
         self.table_force = 0.0
+        self._sync_wiped()
 
     def place(self, model, data, rng, ee):
         # Markers towards the far edge (0.4-0.9 m from the base): the farther out, the less pressing
@@ -274,11 +286,10 @@ class WipeTask(TableTask):
         return float(data.efc_force[adr[adr >= 0]].sum())
 
     def next_marker(self) -> np.ndarray:
-        left = np.flatnonzero(~self.wiped)
-        k = left[0] if len(left) else self.n_markers - 1
-        return self.model.site_pos[self.marker_sites[k]]
+        """The first marker not yet wiped (the last one once all are): its position, a view into the model."""
+        return self._markers[self._next]
 
-    def update_wiped(self, ee: np.ndarray) -> None:
+    def update_wiped(self, ee) -> None:
         self.newly_wiped = 0
         if self.table_force < self.wipe_force:
             return
@@ -286,7 +297,9 @@ class WipeTask(TableTask):
         near = np.hypot(markers[:, 0] - ee[0], markers[:, 1] - ee[1]) < MARKER_RADIUS
         new = near & ~self.wiped
         self.newly_wiped = int(new.sum())
-        self.wiped |= new
+        if self.newly_wiped:
+            self.wiped |= new
+            self._sync_wiped()
 
     def observe(self, data, ee, xpos):
         self.table_force = self.contact_force_on_table(data)
@@ -294,10 +307,10 @@ class WipeTask(TableTask):
         return [m - e for m, e in zip(self.next_marker().tolist(), ee, strict=True)]
 
     def extra_observation(self):
-        return [*map(float, self.wiped.tolist()), self.table_force / max(self.wipe_force, 1.0)]
+        return [*self._wiped_obs, self.table_force / max(self.wipe_force, 1.0)]
 
     def reward(self, data, ee, xpos):
-        nxt = self.next_marker()
+        nxt = self.next_marker().tolist()
         planar = math.hypot(nxt[0] - ee[0], nxt[1] - ee[1])
         height = abs(ee[2] - TABLE_TOP_Z)
         force = min(self.table_force / max(self.wipe_force, 1.0), 1.0)
@@ -305,14 +318,15 @@ class WipeTask(TableTask):
         return float(sum(terms.values())), terms
 
     def terminated(self) -> bool:
-        return bool(self.wiped.all())
+        return self._n_wiped == self.n_markers
 
     def info(self) -> dict[str, Any]:
-        return {"table_force": self.table_force, "markers_wiped": int(self.wiped.sum())}
+        return {"table_force": self.table_force, "markers_wiped": self._n_wiped}
 
     def copy_state_from(self, other: WipeTask) -> None:
         np.copyto(self.wiped, other.wiped)
         self.newly_wiped, self.table_force = other.newly_wiped, other.table_force
+        self._sync_wiped()
 
 
 TASKS: dict[str, type[TableTask]] = {"reach": ReachTask, "push": PushTask, "wipe": WipeTask}
