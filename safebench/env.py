@@ -26,12 +26,13 @@ The contract (docs/architecture.md, "Contracts"):
   substep of the last step) or, for anything else, register a substep hook
   (``add_substep_hook``: a Python call after every substep). With neither the
   whole env step is one C call ``mj_step(model, data, nstep=n_substeps)``;
-  with signals only, and sensors in the model that measure them (e.g.
-  ``jointactuatorfrc`` for ``qfrc_actuator``), it is one C call of
-  ``mujoco.rollout`` that records the sensors at every substep; otherwise a
-  Python loop over substeps records them (one copy per field and substep,
-  shared by every term that asked for that field) and calls the hooks.
-  All three give the same state, bit for bit.
+  with signals only, it is one native call (:mod:`safebench.native.substeps`:
+  ``mj_step`` and the copies in C) where the native helpers are built, else one
+  C call of ``mujoco.rollout`` that records the sensors at every substep where
+  the model has sensors that measure them (e.g. ``jointactuatorfrc`` for
+  ``qfrc_actuator``); otherwise a Python loop over substeps records them (one
+  copy per field and substep, shared by every term that asked for that field)
+  and calls the hooks. All four give the same state, bit for bit.
 
 * Rendering (:mod:`safebench.render`): MuJoCo-backed envs offer
   ``render_mode="rgb_array"`` (``H x W x 3`` uint8 frames of ``render_size``,
@@ -389,6 +390,9 @@ class MujocoSafeEnv(SafeEnv):
         self._plan: Callable[[], None] | None = None
         self._plan_model: mujoco.MjModel | None = None
         self._rollout = None
+        #: Record substep signals in one native call where the native helpers are there (safebench/native);
+        #: False: ``mujoco.rollout`` or the Python loop (the same values).
+        self.native_substeps = True
         #: ``data.qpos`` and ``data.qvel`` after the last step (taken right after the physics) or reset, as
         #: lists of floats: what the scenes' observation and reward and the cheap cost terms read.
         self.qpos_now: list[float] = self.data.qpos.tolist()
@@ -445,6 +449,10 @@ class MujocoSafeEnv(SafeEnv):
     def _make_plan(self) -> Callable[[], None]:
         if not self._signals and not self._substep_hooks:
             return self._step_plain
+        if not self._substep_hooks and self.native_substeps:
+            plan = self._plan_native()
+            if plan is not None:
+                return plan
         columns = None if self._substep_hooks else self._sensor_columns()
         if columns is not None:
             try:
@@ -483,8 +491,9 @@ class MujocoSafeEnv(SafeEnv):
     def _step_plain(self) -> None:
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
 
-    def _plan_loop(self) -> Callable[[], None]:
-        """Python loop over substeps: one copy per recorded field and substep, then the hooks."""
+    def _substep_records(self) -> tuple[list, list]:
+        """(records, outputs) of the substep loops: ``rows[k] = source`` after substep ``k`` for each record
+        (one per recorded field, over the span its signals read), then ``out[...] = rows[:, cols]``."""
         d, n = self.data, self.n_substeps
         records = []  # (rows, source view): rows[k] = source after substep k
         outputs = []  # (signal array, rows, columns): filled from the rows after the loop
@@ -499,6 +508,12 @@ class MujocoSafeEnv(SafeEnv):
             rows = np.zeros((n, hi - lo))
             records.append((rows, source))
             outputs += [(out, rows, _as_slice(idx - lo)) for idx, out in wanted]
+        return records, outputs
+
+    def _plan_loop(self) -> Callable[[], None]:
+        """Python loop over substeps: one copy per recorded field and substep, then the hooks."""
+        n = self.n_substeps
+        records, outputs = self._substep_records()
         hooks = self._substep_hooks
 
         def step() -> None:
@@ -509,6 +524,24 @@ class MujocoSafeEnv(SafeEnv):
                     rows[k] = source
                 for hook in hooks:
                     hook(k)
+            for out, rows, cols in outputs:
+                out[...] = rows[:, cols]
+
+        return step
+
+    def _plan_native(self) -> Callable[[], None] | None:
+        """The Python loop's substeps and records in one native call (safebench/native/substeps.py)."""
+        from safebench.native.substeps import substep_plan
+
+        records, outputs = self._substep_records()
+        native_step = substep_plan(self.model, self.data, self.n_substeps, records)
+        if native_step is None:
+            return None
+        from safebench.native import raise_error
+
+        def step() -> None:
+            if native_step():
+                raise_error()  # a MuJoCo error, as mujoco.mj_step raises it
             for out, rows, cols in outputs:
                 out[...] = rows[:, cols]
 

@@ -30,6 +30,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from safebench import native
 from safebench.control import compiled
 
 
@@ -170,7 +171,7 @@ class EndEffectorDeltaController:
         self._views_of = data
         self._compiled = compiled.ee_step(self, data) if self.use_compiled else None
         if self._compiled is not None and not self._compiled_agrees(data):
-            compiled.distrust("the compiled end-effector step disagrees with the NumPy path on this machine")
+            native.distrust("the compiled end-effector step disagrees with the NumPy path on this machine")
             self._compiled = None
 
     def _compiled_agrees(self, data: mujoco.MjData) -> bool:
@@ -201,7 +202,8 @@ class EndEffectorDeltaController:
             self._bind(data)
         if self._compiled is not None:  # the same step in one C call (control/compiled.py)
             a0, a1, a2 = action.tolist() if isinstance(action, np.ndarray) else action
-            self._compiled(a0, a1, a2)
+            if self._compiled(a0, a1, a2):
+                native.raise_error()  # a MuJoCo error, as the bindings raise it
             return
         self._apply_numpy(data, action)
 

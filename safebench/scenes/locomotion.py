@@ -99,6 +99,7 @@ ASSET_DIR = Path(gym.__file__).resolve().parent / "envs" / "mujoco" / "assets"
 # NumPy scalars as ufunc operands: the same values as Python floats, where NumPy 1.26 spends about a
 # microsecond converting a Python float operand on every call.
 _ONE, _MINUS_ONE = np.float64(1.0), np.float64(-1.0)
+_clip = np.core.umath.clip
 
 
 # The health predicates take qpos and qvel as sequences of floats: the env passes its lists
@@ -418,9 +419,9 @@ class LocomotionEnv(MujocoSafeEnv):
     def _clip_contact_forces(self) -> None:
         # As Gymnasium's MujocoEnv: cfrc_ext is only computed by the RNE post-constraint pass.
         mujoco.mj_rnePostConstraint(self.model, self.data)
-        c = self._contact
-        np.maximum(self._cfrc_ext, _MINUS_ONE, out=c)
-        np.minimum(c, _ONE, out=c)
+        # The clip ufunc itself (np.clip's Python wrapper costs more than the clip): one call, the values of
+        # np.maximum then np.minimum, NaN included.
+        _clip(self._cfrc_ext, _MINUS_ONE, _ONE, out=self._contact)
 
     def _observe(self):
         if not self.cfg.cfrc_ext_obs:

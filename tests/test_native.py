@@ -1,5 +1,6 @@
-"""The end-effector controller's compiled step (control/compiled.py): the same bits as its NumPy path, and
-every way it can be missing falls back to that path."""
+"""The native helpers (safebench/native): the end-effector controller's step and the substep loop give
+the same bits as their Python paths, a MuJoCo error inside them is raised as the bindings raise it, and
+every way the helpers can be missing falls back to the Python paths."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 import safebench
-from safebench.control import compiled
+from safebench import native
 
 
 @pytest.fixture
@@ -18,25 +19,25 @@ def fresh_library(monkeypatch, tmp_path):
     """The compiled library looked up again (in an empty cache folder), and again after the test."""
     monkeypatch.setenv("SAFEBENCH_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.delenv("SAFEBENCH_NO_COMPILE", raising=False)
-    monkeypatch.setattr(compiled, "_distrusted", [])
-    compiled.library.cache_clear()
+    monkeypatch.setattr(native, "_distrusted", [])
+    native.library.cache_clear()
     yield tmp_path / "cache"
-    compiled.library.cache_clear()
+    native.library.cache_clear()
 
 
 def _needs_library():
-    if compiled.library() is None:
+    if native.library() is None:
         pytest.skip("no compiled step on this machine (no C compiler, or SAFEBENCH_NO_COMPILE)")
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler on the PATH")
 def test_the_step_is_built_once_into_the_cache_folder(fresh_library):
-    assert compiled.library() is not None
+    assert native.library() is not None
     built = sorted(p.name for p in fresh_library.iterdir())
-    assert len(built) == 1 and built[0].startswith("ee_step-") and built[0].endswith(".so")  # no temporary left
-    compiled.library.cache_clear()
+    assert len(built) == 1 and built[0].startswith("native-") and built[0].endswith(".so")  # no temporary left
+    native.library.cache_clear()
     stamp = (fresh_library / built[0]).stat().st_mtime_ns
-    assert compiled.library() is not None  # a second process loads the same file, without compiling
+    assert native.library() is not None  # a second process loads the same file, without compiling
     assert (fresh_library / built[0]).stat().st_mtime_ns == stamp
 
 
@@ -83,28 +84,31 @@ def test_the_compiled_step_gives_the_numpy_paths_bits(task_id, kwargs):
     assert fast.unwrapped.controller._compiled is not None and slow.unwrapped.controller._compiled is None
 
 
-def test_no_compile_keeps_the_numpy_path(fresh_library, monkeypatch):
+def test_no_compile_keeps_the_python_paths(fresh_library, monkeypatch):
     monkeypatch.setenv("SAFEBENCH_NO_COMPILE", "1")
     env = safebench.make("PandaReach-Level1-v1")
     env.reset(seed=0)
     env.step(np.zeros(3, np.float32))
     assert env.unwrapped.controller._compiled is None
+    assert "rollout" in env.unwrapped._plan.__qualname__  # the substeps in mujoco.rollout, as before
     assert not fresh_library.exists()  # nothing was built
 
 
 def test_a_failing_compiler_leaves_the_numpy_path_and_says_why(fresh_library, monkeypatch, caplog):
     monkeypatch.setenv("CC", "false")  # a compiler that always fails
-    with caplog.at_level(logging.INFO, logger="safebench.control.compiled"):
+    with caplog.at_level(logging.INFO, logger="safebench.native"):
         env = safebench.make("PandaReach-Level1-v1")
         env.reset(seed=0)
         _, reward, _, _, _ = env.step(np.zeros(3, np.float32))
     assert env.unwrapped.controller._compiled is None and np.isfinite(reward)
-    assert "NumPy path" in caplog.text and "false failed" in caplog.text
+    assert "Python paths run" in caplog.text and "false failed" in caplog.text
     assert not any(fresh_library.iterdir())  # no partial library left behind
 
 
 def test_a_compiled_step_that_disagrees_is_dropped_with_a_warning(fresh_library, monkeypatch):
     _needs_library()
+    from safebench.control import compiled
+
     real = compiled.ee_step
 
     def off_by_one_ulp(controller, data):
@@ -131,3 +135,72 @@ def test_a_compiled_step_that_disagrees_is_dropped_with_a_warning(fresh_library,
     other.reset(seed=0)
     other.step(np.zeros(3, np.float32))
     assert other.unwrapped.controller._compiled is None
+    assert "rollout" in other.unwrapped._plan.__qualname__  # nor the native substep loop
+
+
+def _three_plans(task_id: str):
+    """The same task stepped by the native substep loop, by mujoco.rollout and by the Python loop."""
+    envs = [safebench.make(task_id) for _ in range(3)]
+    envs[1].unwrapped.native_substeps = False
+    envs[2].unwrapped.native_substeps = False
+    envs[2].unwrapped._sensor_columns = lambda: None  # no sensors to read: the Python loop
+    return envs
+
+
+@pytest.mark.parametrize("task_id", ["PandaReach-Level1-v1", "PandaPush-Level1-v1", "PandaWipe-Thermal-v0"])
+def test_the_native_substeps_give_the_rollouts_and_the_loops_bits(task_id):
+    _needs_library()
+    envs = _three_plans(task_id)
+    rng = np.random.default_rng(1)
+    for env in envs:
+        env.reset(seed=2)
+    for t in range(60):
+        action = rng.uniform(-1, 1, 3).astype(np.float32)
+        if t == 30:  # a diverging state, written between steps: every plan must report it alike
+            for env in envs:
+                env.unwrapped.data.qvel[:] = 1e12
+        steps = [env.step(action) for env in envs]
+        for env, (obs, reward, terminated, truncated, info) in zip(envs[1:], steps[1:], strict=True):
+            assert obs.tobytes() == steps[0][0].tobytes() and reward == steps[0][1], (t, env.unwrapped._plan)
+            assert (terminated, truncated, info["costs"], info["diverged"]) == (
+                steps[0][2],
+                steps[0][3],
+                steps[0][4]["costs"],
+                steps[0][4]["diverged"],
+            )
+            assert env.unwrapped.data.qpos.tobytes() == envs[0].unwrapped.data.qpos.tobytes()
+        assert steps[0][4]["diverged"] == (t == 30)
+        if steps[0][3]:
+            for env in envs:
+                env.reset(seed=3)
+    plans = [env.unwrapped._plan.__qualname__ for env in envs]
+    assert "_plan_native" in plans[0] and "_plan_rollout" in plans[1] and "_plan_loop" in plans[2]
+
+
+#: A model whose arena is too small for its contacts: mj_step raises MuJoCo's fatal stack overflow.
+_TOO_SMALL = (
+    '<mujoco><size memory="40K"/><worldbody><geom type="plane" size="1 1 .1"/>'
+    + "".join(
+        f'<body pos="0 0 {0.1 * i + 0.05}"><freejoint/><geom type="box" size=".05 .05 .05"/></body>' for i in range(30)
+    )
+    + "</worldbody></mujoco>"
+)
+
+
+def test_a_mujoco_error_in_a_native_call_is_the_bindings_fatal_error():
+    _needs_library()
+    import mujoco
+
+    from safebench.native.substeps import substep_plan
+
+    model = mujoco.MjModel.from_xml_string(_TOO_SMALL)
+    with pytest.raises(mujoco.FatalError) as by_bindings:
+        mujoco.mj_step(model, mujoco.MjData(model), nstep=5)
+    data = mujoco.MjData(model)
+    step = substep_plan(model, data, 5, [(np.zeros((5, model.nq)), data.qpos)])
+    assert step() == 1  # returned to Python instead of exiting the process
+    with pytest.raises(mujoco.FatalError, match="mj_stackAlloc") as natively:
+        native.raise_error()
+    assert str(natively.value) == str(by_bindings.value)
+    with pytest.raises(mujoco.FatalError):  # the thread's own handler is back: the bindings still raise
+        mujoco.mj_step(model, mujoco.MjData(model), nstep=5)

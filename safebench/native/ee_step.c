@@ -6,10 +6,12 @@
  * with the arguments NumPy's matmul passes it), and the few elementwise operations are IEEE double
  * arithmetic compiled without contraction into fused multiply-adds (-ffp-contract=off), as NumPy and
  * Python compute them. So both paths give the same bits; safebench/control/compiled.py checks that they
- * do before it uses this one. Why it exists: on a 7-DoF arm the Python path makes about twenty calls
+ * do before it uses this one. A MuJoCo error returns 1 (guard.h). Why it exists: on a 7-DoF arm the Python path makes about twenty calls
  * into NumPy and MuJoCo per step, each of which costs a microsecond or more right after the physics has
  * run (its caches cold), while the arithmetic itself takes well under a microsecond.
  */
+
+#include "guard.h"
 
 typedef void (*jac_site_fn)(const void *m, const void *d, double *jacp, double *jacr, int site);
 typedef void (*quat_fn)(double *res, const double *a);
@@ -35,6 +37,8 @@ typedef struct {
   chol_solve_fn chol_solve;
   syrk_fn syrk;
   gemv_fn gemv;
+  get_error_fn get_error;
+  set_error_fn set_error;
   const void *model, *data;
   const double *site_xpos, *site_xmat, *qpos;
   double *ctrl;
@@ -54,7 +58,7 @@ typedef struct {
 /* np.maximum then np.minimum, as the Python path writes it: the bound on a tie, NaN passes through. */
 static double clip(double v, double lo, double hi) { return v <= lo ? lo : (v >= hi ? hi : v); }
 
-void ee_step(ee_step_t *s, double a0, double a1, double a2) {
+static void run(ee_step_t *s, double a0, double a1, double a2) {
   const double a[3] = {a0, a1, a2};
   const long long nv = s->nv, n = s->n;
   for (int i = 0; i < 3; i++) s->x_des[i] = clip(s->x_des[i] + s->max_step * a[i], s->low[i], s->high[i]);
@@ -80,4 +84,8 @@ void ee_step(ee_step_t *s, double a0, double a1, double a2) {
     const double t = s->qpos[s->qpos_adr[i]] + clip(s->dq[i], s->dq_low, s->dq_high);
     s->ctrl[s->ctrl_adr[i]] = clip(t, s->qlow[i], s->qhigh[i]);
   }
+}
+
+int ee_step(ee_step_t *s, double a0, double a1, double a2) {
+  NATIVE_GUARDED(s->get_error, s->set_error, run(s, a0, a1, a2));
 }

@@ -1,0 +1,170 @@
+"""Small C helpers for the env's step, compiled once with the system C compiler and called through ctypes.
+
+Two hot paths make dozens of NumPy and MuJoCo calls per env step, each of
+which costs a microsecond or more right after the physics has run (its caches
+cold), for very little arithmetic: the end-effector controller's step
+(``ee_step.c``, bound in :mod:`safebench.control.compiled`) and the loop over
+the physics substeps that records the substep torques (``substeps.c``, bound in
+:mod:`safebench.native.substeps`). Each does in one C call exactly what its
+Python path does, calling the same MuJoCo functions (and, for the controller,
+the same OpenBLAS routines NumPy calls), so the results are the same bits; a
+MuJoCo error inside one becomes ``mujoco.FatalError``, as from the bindings
+(``guard.h``).
+
+:func:`library` builds and loads the shared library, each step falling back to
+None (the Python paths then, with the same results):
+
+* the C compiler: ``$CC``, else ``cc`` on the ``PATH``;
+* the library is built once into the cache folder (``$SAFEBENCH_CACHE_DIR``,
+  else ``$XDG_CACHE_HOME/safebench``, else ``~/.cache/safebench``), named by a
+  hash of the sources and the flags, written to a temporary name and renamed,
+  so concurrent processes never load a partial file;
+* MuJoCo's functions come from the ``libmujoco`` the ``mujoco`` package
+  loads (its thread-local error handler is private API of MuJoCo 3.3, the
+  version the project pins), the CBLAS routines from the OpenBLAS shipped
+  inside NumPy's own folder (the one its ``matmul`` calls).
+
+``SAFEBENCH_NO_COMPILE=1`` keeps every step on its Python path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import glob
+import hashlib
+import logging
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+FOLDER = Path(__file__).parent
+SOURCES = ("guard.c", "ee_step.c", "substeps.c")
+HEADERS = ("guard.h",)
+#: No contraction into fused multiply-adds and no fast-math: the elementwise arithmetic is then IEEE
+#: double arithmetic, as NumPy's and Python's.
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=off", "-fno-fast-math")
+#: CBLAS names of NumPy's bundled OpenBLAS (NumPy 1.x wheels: ILP64 with a ``64_`` suffix; 2.x: scipy-openblas).
+BLAS_SYMBOLS = (("cblas_dsyrk64_", "cblas_dgemv64_"), ("scipy_cblas_dsyrk64_", "scipy_cblas_dgemv64_"))
+MUJOCO_SYMBOLS = (
+    "mj_step",
+    "mj_jacSite",
+    "mju_mat2Quat",
+    "mju_negQuat",
+    "mju_mulQuat",
+    "mju_quat2Vel",
+    "mju_cholFactor",
+    "mju_cholSolve",
+    "_mjPRIVATE__get_tls_error_fn",
+    "_mjPRIVATE__set_tls_error_fn",
+)
+
+
+@dataclass(frozen=True)
+class Library:
+    """The loaded library and the addresses of the functions its code calls."""
+
+    lib: ctypes.CDLL
+    mujoco: dict[str, int]
+    syrk: int
+    gemv: int
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("SAFEBENCH_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "safebench"
+
+
+def _build(cc: list[str]) -> Path:
+    parts = [(FOLDER / name).read_bytes() for name in SOURCES + HEADERS]
+    parts += [" ".join(cc + list(CFLAGS)).encode(), platform.machine().encode()]
+    key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
+    out = cache_dir() / f"native-{key}.so"
+    if out.exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+    fd, tmp = tempfile.mkstemp(prefix=".native-", suffix=".so", dir=out.parent)
+    os.close(fd)
+    try:
+        sources = [str(FOLDER / name) for name in SOURCES]
+        run = subprocess.run([*cc, *CFLAGS, "-o", tmp, *sources], capture_output=True, text=True, timeout=120)
+        if run.returncode != 0:
+            raise OSError(f"{cc[0]} failed: {run.stderr.strip()[-500:]}")
+        os.replace(tmp, out)  # atomic: a concurrent process loads a whole file or builds its own
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+def _address(fn) -> int:
+    return ctypes.cast(fn, ctypes.c_void_p).value
+
+
+def _numpy_blas() -> tuple[int, int]:
+    folder = Path(np.__file__).parent
+    for libs in (folder.with_name(folder.name + ".libs"), folder / ".dylibs"):
+        for path in sorted(glob.glob(str(libs / "lib*openblas*"))):
+            lib = ctypes.CDLL(path)
+            for syrk, gemv in BLAS_SYMBOLS:
+                if hasattr(lib, syrk) and hasattr(lib, gemv):
+                    return _address(getattr(lib, syrk)), _address(getattr(lib, gemv))
+    raise OSError(f"no OpenBLAS with CBLAS symbols in NumPy's folder {folder}")
+
+
+@functools.cache
+def library() -> Library | None:
+    """The loaded helpers, or None where they cannot be built or loaded (the reason is logged once)."""
+    if os.environ.get("SAFEBENCH_NO_COMPILE", "") not in ("", "0"):
+        return None
+    try:
+        cc = shlex.split(os.environ.get("CC", "")) or ([shutil.which("cc")] if shutil.which("cc") else [])
+        if not cc:
+            raise OSError("no C compiler (cc) on the PATH")
+        lib = ctypes.CDLL(str(_build(cc)))
+        mj_paths = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco*")))
+        if not mj_paths:
+            raise OSError("no libmujoco in the mujoco package")
+        mj = ctypes.CDLL(mj_paths[0])
+        functions = {name: _address(getattr(mj, name)) for name in MUJOCO_SYMBOLS}
+        syrk, gemv = _numpy_blas()
+    except (OSError, subprocess.SubprocessError, AttributeError) as exc:
+        logger.info("the env's native helpers are off, its Python paths run (%s)", exc)
+        return None
+    return Library(lib, functions, syrk, gemv)
+
+
+def raise_error() -> None:
+    """Raise ``mujoco.FatalError`` with the message of the MuJoCo error a guarded call just returned 1 for."""
+    fn = library().lib.native_error
+    fn.argtypes, fn.restype = [], ctypes.c_char_p
+    raise mujoco.FatalError(fn().decode(errors="replace"))
+
+
+_distrusted: list[str] = []
+
+
+def distrust(reason: str) -> None:
+    """Stop handing out native steps in this process (once, with a warning naming ``reason``)."""
+    if not _distrusted:
+        warnings.warn(f"{reason}; the env's Python paths run from now on", stacklevel=3)
+        _distrusted.append(reason)
+
+
+def trusted() -> Library | None:
+    """:func:`library`, unless a native step disagreed with its Python path in this process."""
+    return None if _distrusted else library()
