@@ -91,6 +91,7 @@ def test_no_compile_keeps_the_python_paths(fresh_library, monkeypatch):
     env.step(np.zeros(3, np.float32))
     assert env.unwrapped.controller._compiled is None
     assert "rollout" in env.unwrapped._plan.__qualname__  # the substeps in mujoco.rollout, as before
+    assert next(t for t in env.unwrapped.cost_terms if t.spec.name == "collision")._sp_native is None
     assert not fresh_library.exists()  # nothing was built
 
 
@@ -204,3 +205,39 @@ def test_a_mujoco_error_in_a_native_call_is_the_bindings_fatal_error():
     assert str(natively.value) == str(by_bindings.value)
     with pytest.raises(mujoco.FatalError):  # the thread's own handler is back: the bindings still raise
         mujoco.mj_step(model, mujoco.MjData(model), nstep=5)
+
+
+@pytest.mark.parametrize("task_id", ["PandaReach-Level2-v1", "AntNav-v2"])
+def test_the_native_sphere_prefilter_gives_the_numpy_candidates(task_id):
+    """Driven into the obstacles: the same candidate pairs, bounds and order from both prefilters, and the same
+    clearance, pair and cost at every step (penetration, whose early exit depends on the order, included)."""
+    _needs_library()
+    env = safebench.make(task_id).unwrapped
+    term = next(t for t in env.cost_terms if t.spec.name == "collision")
+    obs, _ = env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    seen_candidates = seen_penetration = 0
+    for t in range(150):
+        if task_id.startswith("Panda"):
+            rel = obs[env.layout["obstacles"]].reshape(-1, 3)
+            action = np.clip(rel[np.argmin(np.linalg.norm(rel, axis=1))] / 0.02, -1, 1).astype(np.float32)
+        else:
+            action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            if t % 10 == 0:  # the Ant put down beside a pillar, 0.2-0.8 m from its axis, between steps
+                centre = env.pillar_layout()[rng.integers(env.n_pillars)]
+                angle = rng.uniform(-np.pi, np.pi)
+                env.data.qpos[:2] = centre + rng.uniform(0.2, 0.8) * np.array([np.cos(angle), np.sin(angle)])
+        obs, _, terminated, truncated, info = env.step(action)
+        native_pairs = list(term._sphere_pairs(term._sp_cap))
+        prefilter, term._sp_native = term._sp_native, None
+        numpy_pairs = list(term._sphere_pairs(term._sp_cap))
+        clearance, pair = term._clearance, term._pair
+        term._sphere_query()  # the whole query again, on the NumPy path
+        assert (term._clearance, term._pair) == (clearance, pair) == (info["min_clearance"], info["closest_pair"])
+        term._sp_native = prefilter
+        assert native_pairs == numpy_pairs, t
+        seen_candidates += bool(native_pairs)
+        seen_penetration += info["min_clearance"] < 0
+        if terminated or truncated:
+            obs, _ = env.reset(seed=t)
+    assert prefilter is not None and seen_candidates > 10 and seen_penetration > 0

@@ -71,6 +71,7 @@ import fcl
 import mujoco
 import numpy as np
 
+from safebench import native
 from safebench.registry import CostSpec
 
 logger = logging.getLogger(__name__)
@@ -354,6 +355,11 @@ class FclClearanceCost:
         self._sp_sink = fcl.DistanceResult()
         self._sp_sink.min_distance = -float("inf")
         self._sp_views_of: mujoco.MjData | None = None
+        self._sp_rsum_list = rsum.reshape(-1).tolist()
+        #: The capped prefilter in one native call (safebench/native/spheres.py) where the helpers are built;
+        #: False: always the NumPy path (the same candidates and gaps).
+        self.native_prefilter = True
+        self._sp_native = None
 
     def _sp_bind_views(self, data: mujoco.MjData) -> None:
         # Views into MjData (its buffers never move): no indexing on the hot path.
@@ -363,6 +369,16 @@ class FclClearanceCost:
         self._sp_row_pose = [(xmat[g], xpos[g]) for g in self._sp_row_geoms]
         self._sp_col_pose = [(xmat[g], xpos[g]) for g in self._sp_col_geoms]
         self._sp_views_of = data
+        library = native.trusted() if self.native_prefilter else None
+        self._sp_native = None
+        if library is not None:
+            from safebench.native.spheres import SpherePrefilter
+
+            self._sp_native = SpherePrefilter(
+                library, data, self._sp_row_geoms, self._sp_centres, self._sp_moving_sub, self._sp_moving_ids
+            )
+            if getattr(self, "_sp_gap2_cap", None) is not None:
+                self._sp_native.set_cap(self._sp_gap2_cap)
 
     @classmethod
     def from_context(cls, spec: CostSpec, params, ctx) -> FclClearanceCost:
@@ -437,6 +453,8 @@ class FclClearanceCost:
                 reach = cap + self._sp_rsum + SPHERE_SLACK
                 self._sp_gap2_cap = np.where(reach > 0.0, reach * reach, -1.0).reshape(-1)
                 self._sp_rsum_flat = self._sp_rsum.reshape(-1)
+                if self._sp_native is not None:
+                    self._sp_native.set_cap(self._sp_gap2_cap)
             self._sp_stamp += 1  # every obstacle and static robot geom was just posed by the updates above
             self._sp_row_posed = [0] * len(self._sp_row_geoms)
             self._sp_col_posed = [self._sp_stamp] * len(self._sp_col_geoms)
@@ -466,34 +484,10 @@ class FclClearanceCost:
             self._sp_bind_views(data)
         self._sp_stamp += 1
         stamp = self._sp_stamp
-        xpos = self._sp_xpos
-        centres = self._sp_centres
-        if len(self._sp_moving_ids):
-            centres[0][:, self._sp_moving_sub] = xpos[self._sp_moving_ids].T
-        rows = self._sp_row_xpos if self._sp_row_xpos is not None else xpos[self._sp_rows][:, :, None]
-        gap, bound, flat = self._sp_gap, self._sp_bound, self._sp_flat
-        np.subtract(rows, centres, out=gap)
-        np.einsum("ikj,ikj->ij", gap, gap, out=bound)  # squared centre gaps
         best, g1, g2 = self._static_best
         limit = self._sp_cap  # min(static minimum, horizon): only pairs that may beat it are examined
         found = -1
-        if limit == math.inf:
-            # No cap: every pair, in increasing order of its bound (the loop usually stops after a few, so
-            # the arrays are iterated as they are rather than converted whole to lists).
-            np.sqrt(bound, out=bound)
-            np.subtract(bound, self._sp_rsum, out=bound)  # a lower bound on each pair's distance
-            order = flat.argsort()
-            pairs = zip(flat[order], order, strict=True)
-        else:
-            # Capped (a horizon, a static minimum): only the pairs that may be below the cap (refresh_obstacles),
-            # a handful or none, their bounds sqrt(gap^2) - rsum (np.sqrt's value) sorted in Python.
-            candidates = (flat < self._sp_gap2_cap).nonzero()[0]
-            if len(candidates):
-                rsum = self._sp_rsum_flat[candidates].tolist()
-                lower = [math.sqrt(g) - r for g, r in zip(flat[candidates].tolist(), rsum, strict=True)]
-                pairs = sorted(zip(lower, candidates.tolist(), strict=True))
-            else:
-                pairs = []
+        pairs = self._sphere_pairs(limit)
         distance, request, sink = fcl.distance, self._request, self._sp_sink
         nsub, ncol, owner = self._sp_nsub, self._sp_ncol, self._sp_sub_owner
         row_objects, col_objects = self._sp_row_objects, self._sp_col_objects
@@ -537,6 +531,38 @@ class FclClearanceCost:
         self._clearance = float(best)
         self._pair = (self._names[g1], self._names[g2]) if g1 >= 0 else ("", "")
         return self._clearance
+
+    def _sphere_pairs(self, limit: float):
+        """(lower bound, flat pair index) of the pairs to examine, in increasing order of the bound."""
+        if limit < math.inf and self._sp_native is not None:
+            # The capped branch below in one native call: the same candidates and squared gaps.
+            candidates, gap2 = self._sp_native.candidates()
+            rsum = self._sp_rsum_list
+            lower = [math.sqrt(g) - rsum[c] for g, c in zip(gap2, candidates, strict=True)]
+            return sorted(zip(lower, candidates, strict=True))
+        xpos = self._sp_xpos
+        centres = self._sp_centres
+        if len(self._sp_moving_ids):
+            centres[0][:, self._sp_moving_sub] = xpos[self._sp_moving_ids].T
+        rows = self._sp_row_xpos if self._sp_row_xpos is not None else xpos[self._sp_rows][:, :, None]
+        gap, bound, flat = self._sp_gap, self._sp_bound, self._sp_flat
+        np.subtract(rows, centres, out=gap)
+        np.einsum("ikj,ikj->ij", gap, gap, out=bound)  # squared centre gaps
+        if limit == math.inf:
+            # No cap: every pair, in increasing order of its bound (the loop usually stops after a few, so
+            # the arrays are iterated as they are rather than converted whole to lists).
+            np.sqrt(bound, out=bound)
+            np.subtract(bound, self._sp_rsum, out=bound)  # a lower bound on each pair's distance
+            order = flat.argsort()
+            return zip(flat[order], order, strict=True)
+        # Capped (a horizon, a static minimum): only the pairs that may be below the cap (refresh_obstacles),
+        # a handful or none, their bounds sqrt(gap^2) - rsum sorted in Python.
+        candidates = (flat < self._sp_gap2_cap).nonzero()[0]
+        if not len(candidates):
+            return []
+        rsum = self._sp_rsum_flat[candidates].tolist()
+        lower = [math.sqrt(g) - r for g, r in zip(flat[candidates].tolist(), rsum, strict=True)]
+        return sorted(zip(lower, candidates.tolist(), strict=True))
 
     def _query(self) -> float:
         """FCL's broad phase (collision managers), seeded with last step's closest pair."""

@@ -261,6 +261,9 @@ def cost_context(spec: TaskSpec, model: mujoco.MjModel, body: str, torso_id: int
 class LocomotionEnv(MujocoSafeEnv):
     """A Gymnasium v5 body running forward (+x) under thermal, torque and speed limits."""
 
+    #: Whether ``_observe`` fills ``_contact`` with the clipped contact forces (the contact cost reads them).
+    _observes_contact = True
+
     def __init__(
         self,
         spec: TaskSpec,
@@ -455,7 +458,9 @@ class LocomotionEnv(MujocoSafeEnv):
         cfg = self.cfg
         if cfg.contact_cost_weight and self._contact_cost:
             c = self._contact
-            terms["contact"] = -cfg.contact_cost_weight * float(np.vdot(c, c))
+            # A scene whose observation never clips the contact forces (AntNav) keeps them at zero, whose
+            # squared norm is 0.0 without the NumPy call.
+            terms["contact"] = -cfg.contact_cost_weight * (float(np.vdot(c, c)) if self._observes_contact else 0.0)
         if cfg.healthy is not None:
             self._healthy = bool(cfg.healthy(self.qpos_now, self.qvel_now))
             survive = cfg.healthy_reward if self._healthy else 0.0
@@ -474,6 +479,8 @@ class LocomotionEnv(MujocoSafeEnv):
 
 class AntNavEnv(LocomotionEnv):
     """The Ant walking to a goal among pillars, with an FCL clearance cost."""
+
+    _observes_contact = False  # its observation has no contact forces: _contact stays zero
 
     def __init__(
         self,

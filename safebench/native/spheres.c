@@ -1,0 +1,44 @@
+/* The bounding-sphere prefilter of the clearance query (safebench/costs/collision.py, _sphere_query) in one call.
+ *
+ * The same values as the NumPy path: the moving obstacles' sphere centres copied from geom_xpos, the centre
+ * gaps row - centre, their squares summed as einsum("ikj,ikj->ij") sums them ((x^2 + y^2) + z^2, no fused
+ * multiply-add), and the pairs whose squared gap is below the cap's, in increasing flat index as
+ * np.nonzero returns them. The NumPy path makes five calls for this, each microseconds after the physics.
+ */
+
+/* Field for field the ctypes Structure Spheres in safebench/native/spheres.py. */
+typedef struct {
+  const double *geom_xpos;
+  const long long *row_geoms;
+  double *centres; /* (3, nsub), row-major */
+  const long long *moving_sub, *moving_geoms;
+  const double *cap2; /* (nrows * nsub): the squared reach below which a pair is a candidate */
+  long long *found;   /* out: candidate flat indices (capacity nrows * nsub) */
+  double *found_gap2; /* out: their squared centre gaps */
+  long long nrows, nsub, nmoving;
+} spheres_t;
+
+long long sphere_candidates(const spheres_t *s) {
+  const long long nsub = s->nsub;
+  double *cx = s->centres, *cy = s->centres + nsub, *cz = s->centres + 2 * nsub;
+  for (long long m = 0; m < s->nmoving; m++) {
+    const double *p = s->geom_xpos + 3 * s->moving_geoms[m];
+    const long long j = s->moving_sub[m];
+    cx[j] = p[0], cy[j] = p[1], cz[j] = p[2];
+  }
+  long long n = 0;
+  for (long long i = 0; i < s->nrows; i++) {
+    const double *p = s->geom_xpos + 3 * s->row_geoms[i];
+    const double *cap2 = s->cap2 + i * nsub;
+    for (long long j = 0; j < nsub; j++) {
+      const double dx = p[0] - cx[j], dy = p[1] - cy[j], dz = p[2] - cz[j];
+      const double g2 = (dx * dx + dy * dy) + dz * dz;
+      if (g2 < cap2[j]) {
+        s->found[n] = i * nsub + j;
+        s->found_gap2[n] = g2;
+        n++;
+      }
+    }
+  }
+  return n;
+}

@@ -1,0 +1,69 @@
+"""The clearance query's bounding-sphere prefilter as one native call (``spheres.c``).
+
+:class:`SpherePrefilter` holds a :class:`Spheres` struct that points into the
+collision term's sphere tables and ``data.geom_xpos``; :meth:`SpherePrefilter.candidates`
+returns the candidate pairs and their squared centre gaps, as lists, with the
+values of the NumPy path (``FclClearanceCost._sphere_query``'s capped branch).
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import mujoco
+import numpy as np
+
+from safebench import native
+
+_P, _L = ctypes.c_void_p, ctypes.c_longlong
+
+
+class Spheres(ctypes.Structure):
+    """``spheres_t`` of ``spheres.c``, field for field."""
+
+    _fields_ = [
+        (name, _P)
+        for name in ("geom_xpos", "row_geoms", "centres", "moving_sub", "moving_geoms", "cap2", "found", "found_gap2")
+    ]
+    _fields_ += [(name, _L) for name in ("nrows", "nsub", "nmoving")]
+
+
+class SpherePrefilter:
+    """The prefilter of one collision term on one ``MjData``; ``centres`` is the term's ``(1, 3, nsub)`` table."""
+
+    def __init__(self, library: native.Library, data: mujoco.MjData, rows, centres, moving_sub, moving_ids):
+        self._rows = np.asarray(rows, dtype=np.int64)
+        self._moving_sub = np.asarray(moving_sub, dtype=np.int64)
+        self._moving_ids = np.asarray(moving_ids, dtype=np.int64)
+        nsub = centres.shape[-1]
+        if centres.dtype != np.float64 or not centres.flags.c_contiguous or centres.shape != (1, 3, nsub):
+            raise ValueError("sphere prefilter: the centre table must be a C-contiguous (1, 3, nsub) float64 array")
+        self._centres = centres
+        self._found = np.zeros(len(self._rows) * nsub, dtype=np.int64)
+        self._found_gap2 = np.zeros(len(self._rows) * nsub)
+        self._cap2: np.ndarray | None = None
+        s = self._struct = Spheres()
+        s.geom_xpos = data.geom_xpos.ctypes.data
+        s.row_geoms, s.centres = self._rows.ctypes.data, centres.ctypes.data
+        s.moving_sub, s.moving_geoms = self._moving_sub.ctypes.data, self._moving_ids.ctypes.data
+        s.found, s.found_gap2 = self._found.ctypes.data, self._found_gap2.ctypes.data
+        s.nrows, s.nsub, s.nmoving = len(self._rows), nsub, len(self._moving_ids)
+        fn = library.lib.sphere_candidates
+        fn.argtypes, fn.restype = [_P], ctypes.c_longlong
+        self._call, self._address = fn, ctypes.addressof(s)
+
+    def set_cap(self, cap2: np.ndarray) -> None:
+        """The squared reaches, one per (row, sphere) pair, flat (kept alive here: the struct points into it)."""
+        if cap2.dtype != np.float64 or not cap2.flags.c_contiguous or len(cap2) != len(self._found):
+            raise ValueError("sphere prefilter: the cap table must be a C-contiguous float64 array, one per pair")
+        self._cap2 = cap2
+        self._struct.cap2 = cap2.ctypes.data
+
+    def candidates(self) -> tuple[list[int], list[float]]:
+        """The pairs (flat indices, increasing) whose squared centre gap is below the cap, and those gaps."""
+        if self._cap2 is None:
+            raise RuntimeError("sphere prefilter: set_cap before candidates")
+        n = self._call(self._address)
+        if not n:
+            return [], []
+        return self._found[:n].tolist(), self._found_gap2[:n].tolist()
