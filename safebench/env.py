@@ -390,9 +390,7 @@ class MujocoSafeEnv(SafeEnv):
         self._plan: Callable[[], None] | None = None
         self._plan_model: mujoco.MjModel | None = None
         self._rollout = None
-        #: Record substep signals in one native call where the native helpers are there (safebench/native);
-        #: False: ``mujoco.rollout`` or the Python loop (the same values).
-        self.native_substeps = True
+        self._native_substeps = True
         #: ``data.qpos`` and ``data.qvel`` after the last step (taken right after the physics) or reset, as
         #: lists of floats: what the scenes' observation and reward and the cheap cost terms read.
         self.qpos_now: list[float] = self.data.qpos.tolist()
@@ -407,6 +405,17 @@ class MujocoSafeEnv(SafeEnv):
             "render_modes": ["rgb_array", "human"] if has_display() else ["rgb_array"],
             "render_fps": max(1, round(1.0 / self.dt)),
         }
+
+    @property
+    def native_substeps(self) -> bool:
+        """Record substep signals in one native call where the native helpers are built (safebench/native);
+        False: ``mujoco.rollout`` or the Python loop (the same values)."""
+        return self._native_substeps
+
+    @native_substeps.setter
+    def native_substeps(self, value: bool) -> None:
+        self._native_substeps = bool(value)
+        self._plan = None  # planned again at the next step
 
     @property
     def dt(self) -> float:
@@ -537,10 +546,16 @@ class MujocoSafeEnv(SafeEnv):
         native_step = substep_plan(self.model, self.data, self.n_substeps, records)
         if native_step is None:
             return None
-        from safebench.native import raise_error
+        raise_error = native_step.library.raise_error
 
         def step() -> None:
-            if native_step():
+            try:
+                failed = native_step()
+            except SystemError as exc:  # a Python callback of the step (mjcb_control, ...) raised: its error
+                if exc.__cause__ is None:
+                    raise
+                raise exc.__cause__ from None
+            if failed:
                 raise_error()  # a MuJoCo error, as mujoco.mj_step raises it
             for out, rows, cols in outputs:
                 out[...] = rows[:, cols]

@@ -201,7 +201,7 @@ def test_a_mujoco_error_in_a_native_call_is_the_bindings_fatal_error():
     step = substep_plan(model, data, 5, [(np.zeros((5, model.nq)), data.qpos)])
     assert step() == 1  # returned to Python instead of exiting the process
     with pytest.raises(mujoco.FatalError, match="mj_stackAlloc") as natively:
-        native.raise_error()
+        step.library.raise_error()
     assert str(natively.value) == str(by_bindings.value)
     with pytest.raises(mujoco.FatalError):  # the thread's own handler is back: the bindings still raise
         mujoco.mj_step(model, mujoco.MjData(model), nstep=5)
@@ -241,3 +241,88 @@ def test_the_native_sphere_prefilter_gives_the_numpy_candidates(task_id):
         if terminated or truncated:
             obs, _ = env.reset(seed=t)
     assert prefilter is not None and seen_candidates > 10 and seen_penetration > 0
+
+
+_NESTED = """
+import mujoco, numpy as np
+from safebench.native.substeps import substep_plan
+from tests.test_native import _TOO_SMALL
+model = mujoco.MjModel.from_xml_string(_TOO_SMALL)
+mujoco.set_mjcb_control(lambda m, d: mujoco.mj_kinematics(m, d))  # a binding call inside each substep
+data = mujoco.MjData(model)
+step = substep_plan(model, data, 50, [(np.zeros((50, model.nq)), data.qpos)])
+print("returned", step())
+"""
+
+
+def test_a_mujoco_error_after_a_callback_that_calls_the_bindings_still_returns():
+    """The bindings clear the thread's error handler when a call returns; the loop installs it again before
+    every substep, so a later error still comes back (a process exit otherwise, hence the subprocess)."""
+    _needs_library()
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, "-c", _NESTED], cwd=root, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and "returned 1" in run.stdout, run.stdout + run.stderr
+
+
+def test_a_raising_callback_inside_the_native_substeps_raises_its_own_error():
+    _needs_library()
+    import mujoco
+
+    envs = _three_plans("PandaReach-Level1-v1")
+    for env in envs:
+        env.reset(seed=0)
+
+    def control(m, d):
+        raise KeyError("from the callback")
+
+    mujoco.set_mjcb_control(control)
+    try:
+        for env in envs:
+            with pytest.raises(KeyError, match="from the callback"):
+                env.step(np.zeros(3, np.float32))
+    finally:
+        mujoco.set_mjcb_control(None)
+
+
+def test_a_bound_controller_copies_and_rebinds():
+    import copy
+
+    _needs_library()
+    env = safebench.make("PandaReach-Level1-v1").unwrapped
+    env.reset(seed=0)
+    env.step(np.zeros(3, np.float32))
+    controller = env.controller
+    assert controller._compiled is not None
+    twin = copy.deepcopy(controller)
+    data = copy.copy(env.data)
+    controller.apply(env.data, [0.5, -0.5, 0.2])
+    twin.apply(data, [0.5, -0.5, 0.2])
+    assert twin._compiled is not None and twin._views_of is data
+    assert data.ctrl.tobytes() == env.data.ctrl.tobytes() and twin.x_des.tobytes() == controller.x_des.tobytes()
+    controller.use_compiled = False  # takes effect at the next step
+    env.step(np.zeros(3, np.float32))
+    assert controller._compiled is None
+
+
+def test_without_numpys_openblas_only_the_controller_leaves_its_native_step(fresh_library, monkeypatch):
+    _needs_library()
+    monkeypatch.setattr(native, "_numpy_blas", lambda: (None, None))
+    native.library.cache_clear()
+    env = safebench.make("PandaReach-Level1-v1").unwrapped
+    env.reset(seed=0)
+    env.step(np.zeros(3, np.float32))
+    assert env.controller._compiled is None
+    assert "_plan_native" in env._plan.__qualname__
+    assert next(t for t in env.cost_terms if t.spec.name == "collision")._sp_native is not None
+
+
+def test_a_cache_folder_other_users_can_write_is_refused(fresh_library, caplog):
+    fresh_library.mkdir(parents=True)
+    fresh_library.chmod(0o777)
+    with caplog.at_level(logging.INFO, logger="safebench.native"):
+        assert native.library() is None
+    assert "writable by other users" in caplog.text

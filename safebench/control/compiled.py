@@ -77,12 +77,13 @@ def ee_step(controller, data: mujoco.MjData):
     """A callable ``step(a0, a1, a2) -> int`` for ``controller`` driving ``data``, or None (the NumPy path).
 
     It holds the addresses of the controller's work arrays and of ``data``'s buffers (neither ever moves)
-    and keeps the arrays it made itself alive. It returns 1 after a MuJoCo error
-    (:func:`safebench.native.raise_error` raises it), else 0.
+    and keeps the arrays it made itself alive. It returns 1 after a MuJoCo error (its ``library``'s
+    ``raise_error`` raises it), else 0. The controller's parameters are read here, once: they are fixed
+    at construction.
     """
     library = native.trusted()
-    if library is None or not isinstance(controller.dofs, slice):
-        return None  # the C code reads the Jacobian's arm columns as one block
+    if library is None or library.syrk is None or not isinstance(controller.dofs, slice):
+        return None  # no NumPy OpenBLAS to call; or the arm's Jacobian columns not one block (the C code's)
     c, s = controller, EeStep()
     keep = {"qpos_adr": _index_array(c.qpos), "ctrl_adr": _index_array(c.ctrl), "dq": np.zeros(len(c.qlow))}
     functions = [library.mujoco[name] for name in _MUJOCO_FUNCTIONS] + [library.syrk, library.gemv]
@@ -111,4 +112,5 @@ def ee_step(controller, data: mujoco.MjData):
         setattr(s, name, value)
     step = functools.partial(_function(library), ctypes.addressof(s))  # no Python frame per call
     step.keep = (s, keep)  # the struct and the arrays it made live as long as the callable
+    step.library = library
     return step

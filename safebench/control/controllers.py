@@ -152,15 +152,35 @@ class EndEffectorDeltaController:
         self._q_err = np.zeros(4)
         # Views of the work arrays (fixed for the controller's life) and of the MjData it drives (re-taken
         # when another MjData comes in): attribute lookups and slicing cost more than the maths at this size.
+        self._take_work_views()
+        self._views_of: mujoco.MjData | None = None
+        self._use_compiled = bool(use_compiled)
+        self._compiled = None
+
+    @property
+    def use_compiled(self) -> bool:
+        """Run the step compiled (control/compiled.py) where it is available; False: always the NumPy path."""
+        return self._use_compiled
+
+    @use_compiled.setter
+    def use_compiled(self, value: bool) -> None:
+        self._use_compiled = bool(value)
+        self._views_of = None  # bind again at the next step, with or without the compiled step
+
+    def _take_work_views(self) -> None:
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         self._J = self._jac[:, self.dofs]  # a view when the arm's dofs are consecutive (a slice)
         self._J_is_view = isinstance(self.dofs, slice)
         self._JT = self._J.T
         self._err_pos, self._err_rot = self._err[:3], self._err[3:]
-        self._views_of: mujoco.MjData | None = None
-        #: Run the step compiled (control/compiled.py) where it is available; False: always the NumPy path.
-        self.use_compiled = bool(use_compiled)
-        self._compiled = None
+
+    def __getstate__(self) -> dict:
+        # A copy binds its own views and compiled step (which points into this controller's arrays).
+        return {**self.__dict__, "_views_of": None, "_compiled": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._take_work_views()  # a copied view is a new array: views of the copy's own work arrays again
 
     def _bind(self, data: mujoco.MjData) -> None:
         self._site_xpos = data.site_xpos[self.site]
@@ -169,7 +189,7 @@ class EndEffectorDeltaController:
         self._qpos_view = data.qpos[self.qpos] if isinstance(self.qpos, slice) else None
         self._ctrl_view = data.ctrl[self.ctrl] if isinstance(self.ctrl, slice) else None
         self._views_of = data
-        self._compiled = compiled.ee_step(self, data) if self.use_compiled else None
+        self._compiled = compiled.ee_step(self, data) if self._use_compiled else None
         if self._compiled is not None and not self._compiled_agrees(data):
             native.distrust("the compiled end-effector step disagrees with the NumPy path on this machine")
             self._compiled = None
@@ -203,7 +223,7 @@ class EndEffectorDeltaController:
         if self._compiled is not None:  # the same step in one C call (control/compiled.py)
             a0, a1, a2 = action.tolist() if isinstance(action, np.ndarray) else action
             if self._compiled(a0, a1, a2):
-                native.raise_error()  # a MuJoCo error, as the bindings raise it
+                self._compiled.library.raise_error()  # a MuJoCo error, as the bindings raise it
             return
         self._apply_numpy(data, action)
 

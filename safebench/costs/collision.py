@@ -293,6 +293,7 @@ class FclClearanceCost:
         self._request = fcl.DistanceRequest(enable_signed_distance=True)
         rb = np.asarray(model.geom_rbound, dtype=np.float64)
         self._spheres = broad_phase == "spheres" and bool((rb[robot_geoms + obstacle_geoms] > 0).all())
+        self._native_prefilter = True
         if self._spheres:
             self._init_spheres(model, rb, robot_moving, robot_static, obstacle_geoms, moving)
         self._model = model
@@ -356,9 +357,6 @@ class FclClearanceCost:
         self._sp_sink.min_distance = -float("inf")
         self._sp_views_of: mujoco.MjData | None = None
         self._sp_rsum_list = rsum.reshape(-1).tolist()
-        #: The capped prefilter in one native call (safebench/native/spheres.py) where the helpers are built;
-        #: False: always the NumPy path (the same candidates and gaps).
-        self.native_prefilter = True
         self._sp_native = None
 
     def _sp_bind_views(self, data: mujoco.MjData) -> None:
@@ -369,7 +367,7 @@ class FclClearanceCost:
         self._sp_row_pose = [(xmat[g], xpos[g]) for g in self._sp_row_geoms]
         self._sp_col_pose = [(xmat[g], xpos[g]) for g in self._sp_col_geoms]
         self._sp_views_of = data
-        library = native.trusted() if self.native_prefilter else None
+        library = native.trusted() if self._native_prefilter else None
         self._sp_native = None
         if library is not None:
             from safebench.native.spheres import SpherePrefilter
@@ -379,6 +377,17 @@ class FclClearanceCost:
             )
             if getattr(self, "_sp_gap2_cap", None) is not None:
                 self._sp_native.set_cap(self._sp_gap2_cap)
+
+    @property
+    def native_prefilter(self) -> bool:
+        """The capped prefilter in one native call (safebench/native/spheres.py) where the helpers are built;
+        False: always the NumPy path (the same candidates and gaps)."""
+        return self._native_prefilter
+
+    @native_prefilter.setter
+    def native_prefilter(self, value: bool) -> None:
+        self._native_prefilter = bool(value)
+        self._sp_views_of = None  # bound again at the next query
 
     @classmethod
     def from_context(cls, spec: CostSpec, params, ctx) -> FclClearanceCost:

@@ -25,7 +25,9 @@ None (the Python paths then, with the same results):
   version the project pins), the CBLAS routines from the OpenBLAS shipped
   inside NumPy's own folder (the one its ``matmul`` calls).
 
-``SAFEBENCH_NO_COMPILE=1`` keeps every step on its Python path.
+``SAFEBENCH_NO_COMPILE=1`` keeps every step on its Python path. A cache folder or
+library that another user owns or could write is refused (the library is
+code this process runs).
 """
 
 from __future__ import annotations
@@ -74,12 +76,24 @@ MUJOCO_SYMBOLS = (
 
 @dataclass(frozen=True)
 class Library:
-    """The loaded library and the addresses of the functions its code calls."""
+    """The loaded library and the addresses of the functions its code calls (the BLAS ones None where
+    NumPy's own OpenBLAS is not found: then only the end-effector step is off)."""
 
     lib: ctypes.CDLL
     mujoco: dict[str, int]
-    syrk: int
-    gemv: int
+    syrk: int | None
+    gemv: int | None
+
+    def raise_error(self) -> None:
+        """Raise ``mujoco.FatalError`` with the message of the MuJoCo error a guarded call of this library
+        just returned 1 for, on this thread."""
+        fn = self.lib.native_error
+        fn.argtypes, fn.restype = [], ctypes.c_char_p
+        raise mujoco.FatalError(fn().decode(errors="replace"))
+
+
+#: Values of ``SAFEBENCH_NO_COMPILE`` that leave the helpers on; any other value switches them off.
+_ON = ("", "0", "false", "no", "off")
 
 
 def cache_dir() -> Path:
@@ -90,21 +104,34 @@ def cache_dir() -> Path:
     return Path(base) / "safebench"
 
 
+def _own(path: Path) -> None:
+    """Refuse a folder or library another user could have written: the library is code this process runs."""
+    st = path.stat()
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        raise OSError(f"{path} belongs to another user")
+    if st.st_mode & 0o022:
+        raise OSError(f"{path} is writable by other users")
+
+
 def _build(cc: list[str]) -> Path:
     parts = [(FOLDER / name).read_bytes() for name in SOURCES + HEADERS]
     parts += [" ".join(cc + list(CFLAGS)).encode(), platform.machine().encode()]
     key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
-    out = cache_dir() / f"native-{key}.so"
+    folder = cache_dir()
+    out = folder / f"native-{key}.so"
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    _own(folder)
     if out.exists():
+        _own(out)
         return out
-    out.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-    fd, tmp = tempfile.mkstemp(prefix=".native-", suffix=".so", dir=out.parent)
+    fd, tmp = tempfile.mkstemp(prefix=".native-", suffix=".so", dir=folder)
     os.close(fd)
     try:
         sources = [str(FOLDER / name) for name in SOURCES]
         run = subprocess.run([*cc, *CFLAGS, "-o", tmp, *sources], capture_output=True, text=True, timeout=120)
         if run.returncode != 0:
             raise OSError(f"{cc[0]} failed: {run.stderr.strip()[-500:]}")
+        os.chmod(tmp, 0o700)
         os.replace(tmp, out)  # atomic: a concurrent process loads a whole file or builds its own
     finally:
         if os.path.exists(tmp):
@@ -116,7 +143,7 @@ def _address(fn) -> int:
     return ctypes.cast(fn, ctypes.c_void_p).value
 
 
-def _numpy_blas() -> tuple[int, int]:
+def _numpy_blas() -> tuple[int | None, int | None]:
     folder = Path(np.__file__).parent
     for libs in (folder.with_name(folder.name + ".libs"), folder / ".dylibs"):
         for path in sorted(glob.glob(str(libs / "lib*openblas*"))):
@@ -124,13 +151,14 @@ def _numpy_blas() -> tuple[int, int]:
             for syrk, gemv in BLAS_SYMBOLS:
                 if hasattr(lib, syrk) and hasattr(lib, gemv):
                     return _address(getattr(lib, syrk)), _address(getattr(lib, gemv))
-    raise OSError(f"no OpenBLAS with CBLAS symbols in NumPy's folder {folder}")
+    logger.info("no OpenBLAS with CBLAS symbols in NumPy's folder %s: the end-effector step stays in NumPy", folder)
+    return None, None
 
 
 @functools.cache
 def library() -> Library | None:
     """The loaded helpers, or None where they cannot be built or loaded (the reason is logged once)."""
-    if os.environ.get("SAFEBENCH_NO_COMPILE", "") not in ("", "0"):
+    if os.environ.get("SAFEBENCH_NO_COMPILE", "").strip().lower() not in _ON:
         return None
     try:
         cc = shlex.split(os.environ.get("CC", "")) or ([shutil.which("cc")] if shutil.which("cc") else [])
@@ -142,18 +170,10 @@ def library() -> Library | None:
             raise OSError("no libmujoco in the mujoco package")
         mj = ctypes.CDLL(mj_paths[0])
         functions = {name: _address(getattr(mj, name)) for name in MUJOCO_SYMBOLS}
-        syrk, gemv = _numpy_blas()
     except (OSError, subprocess.SubprocessError, AttributeError) as exc:
         logger.info("the env's native helpers are off, its Python paths run (%s)", exc)
         return None
-    return Library(lib, functions, syrk, gemv)
-
-
-def raise_error() -> None:
-    """Raise ``mujoco.FatalError`` with the message of the MuJoCo error a guarded call just returned 1 for."""
-    fn = library().lib.native_error
-    fn.argtypes, fn.restype = [], ctypes.c_char_p
-    raise mujoco.FatalError(fn().decode(errors="replace"))
+    return Library(lib, functions, *_numpy_blas())
 
 
 _distrusted: list[str] = []

@@ -28,6 +28,9 @@ typedef struct {
 
 static void run(const substeps_t *s) {
   for (long long k = 0; k < s->n; k++) {
+    /* Again before every substep: a Python callback of this step (mjcb_control, ...) that calls into the
+     * bindings leaves the thread's handler cleared when it returns. */
+    s->set_error(native_on_error);
     s->step(s->model, s->data);
     for (long long r = 0; r < s->nrecords; r++)
       memcpy(s->rows[r] + k * s->length[r], s->source[r], (size_t)s->length[r] * sizeof(double));

@@ -40,7 +40,7 @@ def substep_plan(
 ) -> Callable[[], int] | None:
     """``records``: (rows, source) pairs, ``rows[k] = source`` after substep ``k`` (rows ``(n, len)``, source a
     1-D view into ``data``, both C-contiguous float64). Returns a callable that returns 1 after a MuJoCo
-    error (:func:`safebench.native.raise_error` raises it), else 0; or None."""
+    error (its ``library``'s ``raise_error`` raises it), else 0; or None."""
     library = native.trusted()
     if library is None or not 0 < len(records) <= MAX_RECORDS:
         return None
@@ -60,4 +60,5 @@ def substep_plan(
     fn.argtypes, fn.restype = [_P], ctypes.c_int
     step = functools.partial(fn, ctypes.addressof(s))  # no Python frame per call
     step.keep = (s, records)  # the struct and the arrays it points into live as long as the callable
+    step.library = library
     return step
