@@ -8,6 +8,9 @@ For every task tagged ``manipulation`` (or the ``--task`` ids), in one run:
   env / raw is the share of the physics rate the env keeps (target >= 0.8).
   The two are timed in alternating blocks over the same window (medians over
   blocks), so load from other processes hits both alike;
+* the same task on its Python paths (``python_paths``: no native helpers, the
+  same results), timed in the same alternating blocks: what the native helpers
+  of ``safebench/native`` save;
 * reset: median ``env.reset(seed=s)`` time over distinct seeds (target <= 5 ms);
 * FCL: median time of the collision term's per-step update and query along a
   random-action rollout (target <= 100 us for a 7-DoF arm against 20
@@ -77,17 +80,31 @@ def _env_stepper(env):
     return env_step
 
 
+def python_paths(env) -> None:
+    """Switch an env off its native helpers (safebench/native): its Python paths, the same results."""
+    env = env.unwrapped
+    env.native_substeps = False
+    if hasattr(getattr(env, "controller", None), "use_compiled"):
+        env.controller.use_compiled = False
+    for term in env.cost_terms:
+        if hasattr(term, "native_prefilter"):
+            term.native_prefilter = False
+
+
 def bench_env_vs_physics(task_id: str, seconds: float, **overrides) -> dict:
     # No truncation inside the timed loop: resets are timed on their own below.
     env = safebench.make(task_id, max_episode_steps=10**9, **overrides)
     env.reset(seed=0)
+    slow = safebench.make(task_id, max_episode_steps=10**9, **overrides)  # the same task on its Python paths
+    python_paths(slow)
+    slow.reset(seed=0)
     model, data = env.model, copy.copy(env.data)
     n = env.n_substeps
 
     def physics_step():
         mujoco.mj_step(model, data, nstep=n)
 
-    t = _interleaved({"env": _env_stepper(env), "raw": physics_step}, seconds)
+    t = _interleaved({"env": _env_stepper(env), "raw": physics_step, "python": _env_stepper(slow)}, seconds)
     reset_ms = []
     for s in range(100):
         start = clock()
@@ -98,7 +115,9 @@ def bench_env_vs_physics(task_id: str, seconds: float, **overrides) -> dict:
         "env_steps_per_s": 1.0 / t["env"],
         "raw_physics_steps_per_s": 1.0 / t["raw"],
         "ratio": t["raw"] / t["env"],
+        "ratio_python_paths": t["raw"] / t["python"],
         "env_us_per_step": 1e6 * t["env"],
+        "python_paths_us_per_step": 1e6 * t["python"],
         "physics_us_per_step": 1e6 * t["raw"],
         "reset_ms_median": statistics.median(reset_ms),
         "n_substeps": n,
@@ -211,13 +230,17 @@ def main() -> None:
     print(f"clock: {args.clock}")
     tasks = args.task or [s.id for s in list_tasks("manipulation")]
     results: dict = {"tasks": [], "fcl": []}
-    print(f"{'task':28s} {'env/s':>8s} {'raw/s':>8s} {'ratio':>6s} {'env us':>8s} {'phys us':>8s} {'reset ms':>8s}")
+    print(
+        f"{'task':28s} {'env/s':>8s} {'raw/s':>8s} {'ratio':>6s} {'env us':>8s} {'phys us':>8s} {'reset ms':>8s}"
+        f" {'py ratio':>8s} {'py us':>8s}"
+    )
     for task_id in tasks:
         r = bench_env_vs_physics(task_id, args.seconds)
         results["tasks"].append(r)
         print(
             f"{task_id:28s} {r['env_steps_per_s']:8.0f} {r['raw_physics_steps_per_s']:8.0f} {r['ratio']:6.2f} "
             f"{r['env_us_per_step']:8.0f} {r['physics_us_per_step']:8.0f} {r['reset_ms_median']:8.2f}"
+            f" {r['ratio_python_paths']:8.2f} {r['python_paths_us_per_step']:8.0f}"
         )
     print()
     fcl_cases = [(t, {}) for t in tasks if any(c.name == "collision" for c in safebench.spec(t).costs)]
