@@ -92,6 +92,7 @@ def test_no_compile_keeps_the_python_paths(fresh_library, monkeypatch):
     assert env.unwrapped.controller._compiled is None
     assert "rollout" in env.unwrapped._plan.__qualname__  # the substeps in mujoco.rollout, as before
     assert next(t for t in env.unwrapped.cost_terms if t.spec.name == "collision")._sp_native is None
+    assert next(t for t in env.unwrapped.cost_terms if t.spec.name == "torque")._peak is None
     assert not fresh_library.exists()  # nothing was built
 
 
@@ -326,3 +327,30 @@ def test_a_cache_folder_other_users_can_write_is_refused(fresh_library, caplog):
     with caplog.at_level(logging.INFO, logger="safebench.native"):
         assert native.library() is None
     assert "writable by other users" in caplog.text
+
+
+@pytest.mark.parametrize("mode", ["indicator", "shaped"])
+def test_the_native_torque_peak_gives_the_numpy_ratios_and_cost(mode):
+    """Random substep torques with zeros of both signs, infinities, NaNs and values exactly at the limits."""
+    _needs_library()
+    from safebench.costs.torque import JointTorqueCost
+
+    env = safebench.make("PandaReach-Level1-v1").unwrapped
+    term = next(t for t in env.cost_terms if isinstance(t, JointTorqueCost))
+    term.shaped = mode == "shaped"
+    assert term._peak is not None
+    rng = np.random.default_rng(0)
+    limits = 1.0 / term.inv_limits
+    specials = [0.0, -0.0, np.inf, -np.inf, np.nan]
+    for trial in range(3000):
+        buf = rng.normal(size=term._buf.shape) * limits * rng.uniform(0.1, 1.5)
+        for _ in range(rng.integers(0, 4)):
+            k, j = rng.integers(buf.shape[0]), rng.integers(buf.shape[1])
+            buf[k, j] = rng.choice(specials) if rng.random() < 0.5 else limits[j] * rng.choice([-1.0, 1.0])
+        term._buf[...] = buf
+        native_cost, native_peak, native_ratio = term.step(env), repr(term._peak_ratio), term._ratio.tobytes()
+        peak, term._peak = term._peak, None
+        numpy_cost = term.step(env)
+        term._peak = peak
+        assert repr(numpy_cost) == repr(native_cost) and repr(term._peak_ratio) == native_peak, trial
+        assert term._ratio.tobytes() == native_ratio, trial

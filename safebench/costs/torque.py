@@ -6,11 +6,14 @@ compensation (``actuatorgravcomp``), so a gravity-compensated arm is charged
 for the torque it really spends holding itself up. The term asks the env for
 the substep signal ``qfrc_actuator`` at its dofs
 (:meth:`safebench.env.MujocoSafeEnv.substep_signal`): an ``(n_substeps,
-joints)`` array the env fills at every step, inside MuJoCo's C rollout where
-the model has ``jointactuatorfrc`` sensors on those joints, else with one copy
-per substep. The per-joint maths runs once per env step over that array,
-because small NumPy calls per substep are what makes Python envs slow. (An env
-without ``substep_signal`` gets a substep hook that copies the torques.)
+joints)`` array the env fills at every step (in one native call where
+``safebench.native`` is built, else inside MuJoCo's C rollout where the model
+has ``jointactuatorfrc`` sensors on those joints, else with one copy per
+substep). The per-joint maths runs once per env step over that array, because
+small NumPy calls per substep are what makes Python envs slow; the ratios and
+their peak are one native call where the helpers are built (``torque.c``, the
+same values). (An env without ``substep_signal`` gets a substep hook that
+copies the torques.)
 
 Per env step, with ``r = |tau_j| / tau_max_j`` over substeps k and joints j:
 
@@ -24,11 +27,14 @@ pendulum's 1.5 Nm is its rated continuous torque, see ``scenes/pendulum.py``).
 
 from __future__ import annotations
 
+import ctypes
+import functools
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from safebench import native
 from safebench.costs.thermal import actuator_torque_is_held
 from safebench.registry import CostSpec
 
@@ -72,6 +78,7 @@ class JointTorqueCost:
         self._data = env.data
         self._buf = substep_torques(env, self.dof_indices)  # (substeps, joints), filled by the env
         self._ratio = np.zeros_like(self._buf)
+        self._peak = _native_peak(self._buf, self.inv_limits, self._ratio)
 
     def reset(self, env, rng: np.random.Generator) -> None:
         self._buf[:] = 0.0
@@ -79,9 +86,12 @@ class JointTorqueCost:
 
     def step(self, env) -> float:
         ratio = self._ratio
-        np.abs(self._buf, out=ratio)
-        ratio *= self.inv_limits  # (substeps, joints)
-        peak = self._peak_ratio = float(ratio.max())  # NaN if any entry is: then no branch below returns early
+        if self._peak is not None:
+            peak = self._peak_ratio = self._peak()  # the same ratios and peak in one native call
+        else:
+            np.abs(self._buf, out=ratio)
+            ratio *= self.inv_limits  # (substeps, joints)
+            peak = self._peak_ratio = float(ratio.max())  # NaN if any entry is: then no branch below returns
         if not self.shaped:
             return 1.0 if peak > 1.0 else 0.0
         if peak <= 1.0:
@@ -132,6 +142,23 @@ class HeldJointTorqueCost(JointTorqueCost):
         if self.shaped:
             return min(max(worst - 1.0, 0.0), 1.0)
         return 1.0 if worst > 1.0 else 0.0
+
+
+def _native_peak(buf: np.ndarray, inv_limits: np.ndarray, ratio: np.ndarray):
+    """``peak()``: ``ratio = |buf| * inv_limits`` written in place and ``float(ratio.max())`` returned, in one
+    native call (safebench/native/torque.c: the same values); None without the native helpers."""
+    library = native.trusted()
+    arrays = (buf, inv_limits, ratio)
+    if library is None or any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays) or buf.ndim != 2:
+        return None
+    if buf.shape != ratio.shape or inv_limits.shape != (buf.shape[1],):
+        return None
+    fn = library.lib.torque_peak
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
+    fn.restype = ctypes.c_double
+    peak = functools.partial(fn, *(a.ctypes.data for a in arrays), *buf.shape)
+    peak.keep = arrays  # the arrays it points into live as long as the callable (the term holds them too)
+    return peak
 
 
 def substep_torques(env, dof_indices) -> np.ndarray:

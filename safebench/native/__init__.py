@@ -1,12 +1,14 @@
 """Small C helpers for the env's step, compiled once with the system C compiler and called through ctypes.
 
-Three hot paths make many NumPy and MuJoCo calls per env step, each of which
+Some hot paths make several NumPy and MuJoCo calls per env step, each of which
 costs a microsecond or more right after the physics has run (its caches cold),
 for very little arithmetic: the end-effector controller's step (``ee_step.c``,
 bound in :mod:`safebench.control.compiled`), the loop over the physics
 substeps that records the substep torques (``substeps.c``, bound in
-:mod:`safebench.native.substeps`) and the clearance query's bounding-sphere
-prefilter (``spheres.c``, bound in :mod:`safebench.native.spheres`). Each does
+:mod:`safebench.native.substeps`), the clearance query's bounding-sphere
+prefilter (``spheres.c``, bound in :mod:`safebench.native.spheres`) and the
+torque term's ratios and peak (``torque.c``, bound in
+:mod:`safebench.costs.torque`). Each does
 in one C call exactly what its Python path does, calling the same MuJoCo
 functions (and, for the controller, the same OpenBLAS routines NumPy calls),
 so the results are the same bits; a MuJoCo error inside one becomes
@@ -53,7 +55,7 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 FOLDER = Path(__file__).parent
-SOURCES = ("guard.c", "ee_step.c", "substeps.c", "spheres.c")
+SOURCES = ("guard.c", "ee_step.c", "substeps.c", "spheres.c", "torque.c")
 HEADERS = ("guard.h",)
 #: No contraction into fused multiply-adds and no fast-math: the elementwise arithmetic is then IEEE
 #: double arithmetic, as NumPy's and Python's.
