@@ -93,6 +93,8 @@ def test_no_compile_keeps_the_python_paths(fresh_library, monkeypatch):
     assert "rollout" in env.unwrapped._plan.__qualname__  # the substeps in mujoco.rollout, as before
     assert next(t for t in env.unwrapped.cost_terms if t.spec.name == "collision")._sp_native is None
     assert next(t for t in env.unwrapped.cost_terms if t.spec.name == "torque")._peak is None
+    ant = safebench.make("AntRun-v3").unwrapped
+    assert next(t for t in ant.cost_terms if t.spec.name == "thermal")._native is None
     assert not fresh_library.exists()  # nothing was built
 
 
@@ -354,3 +356,34 @@ def test_the_native_torque_peak_gives_the_numpy_ratios_and_cost(mode):
         term._peak = peak
         assert repr(numpy_cost) == repr(native_cost) and repr(term._peak_ratio) == native_peak, trial
         assert term._ratio.tobytes() == native_ratio, trial
+
+
+@pytest.mark.parametrize("task_id, mode", [("AntRun-v3", "indicator"), ("PandaWipe-Thermal-v0", "shaped")])
+def test_the_native_thermal_step_gives_the_python_paths_values(task_id, mode):
+    """A held torque (the Ant) and substep torques (the Panda): random states and torques, NaNs and
+    infinities among them, give the same rises, peak and cost as the Python path."""
+    _needs_library()
+    from safebench.costs.thermal import MotorThermalCost
+
+    env = safebench.make(task_id).unwrapped
+    env.reset(seed=0)
+    term = next(t for t in env.cost_terms if isinstance(t, MotorThermalCost))
+    term.shaped = mode == "shaped"
+    assert term._native is not None and term._held == task_id.startswith("Ant")
+    rng = np.random.default_rng(0)
+    torques = env.data.qfrc_actuator if term._held else term._buf
+    specials = [0.0, -0.0, np.inf, -np.inf, np.nan]
+    for trial in range(2000):
+        torques[...] = rng.normal(size=torques.shape) * rng.uniform(0.1, 200.0)
+        if rng.random() < 0.2:
+            torques.reshape(-1)[rng.integers(torques.size)] = rng.choice(specials)
+        rise = (rng.uniform(0.0, 120.0, len(term.dof_indices)) * rng.choice([0.0, 1.0])).tolist()
+        if rng.random() < 0.05:
+            rise[rng.integers(len(rise))] = float("nan")
+        term._rise = list(rise)
+        native_cost = term.step(env)
+        native = (repr(native_cost), repr(term._rise), repr(term._T_max_now))
+        step, term._rise, term._native = term._native, list(rise), None
+        python_cost = term.step(env)
+        term._native = step
+        assert (repr(python_cost), repr(term._rise), repr(term._T_max_now)) == native, trial

@@ -214,6 +214,7 @@ class MotorThermalCost:
         # A list of floats, not an array: read and updated once per env step, where a NumPy call costs
         # more than the arithmetic on a few motors (safebench.env's module docstring).
         self._rise = [0.0] * n
+        self._native = None
         self._rise_limit = self.T_max - self.T_amb
         self._inv_range = 1.0 / self._rise_limit
         self._T_max_now = self.T_amb
@@ -294,6 +295,7 @@ class MotorThermalCost:
             self._weight_list = self._heat_weights.tolist()
             # The watched dofs' torques, a view where they are a range (no index per step).
             self._tau_now = self._qfrc[self._dof_slice] if self._dof_slice is not None else None
+            self._native = self._native_step()
             return
         k = np.arange(n_sub)[:, None]
         # U_n = decay * U_0 + sum_k weights[k] * heat_gain * tau_k^2  (exact for a torque held over each substep)
@@ -304,6 +306,15 @@ class MotorThermalCost:
         self._buf = substep_torques(env, dofs)  # (substeps, motors), filled by the env
         self._heat = np.zeros_like(self._buf)
         self._heat_sum = np.zeros(len(dofs))
+        self._native = self._native_step()
+
+    def _native_step(self):
+        """The step's update in one native call (safebench/native/thermal.c: the same values), or None."""
+        from safebench.native.thermal import thermal_step
+
+        return thermal_step(
+            self._qfrc, self.dof_indices, self._buf, np.asarray(self._heat_weights, np.float64), self._decay
+        )
 
     def reset(self, env, rng: np.random.Generator) -> None:
         if self._buf is not None:
@@ -314,6 +325,16 @@ class MotorThermalCost:
         self._T_max_now = float(rise.max()) + self.T_amb
 
     def step(self, env) -> float:
+        native = self._native
+        if native is not None:
+            rise = native.rise
+            rise[:] = self._rise  # the state stays the list; the native step updates a copy of it
+            t_max = native() + self.T_amb
+            self._rise = rise.tolist()
+            self._T_max_now = t_max
+            if self.shaped:
+                return min(max((t_max - self.T_warn) / (self.T_max - self.T_warn), 0.0), 1.0)
+            return 1.0 if t_max > self.T_max else 0.0
         if self._held:
             # heat = (tau * tau) * weights per motor, in Python floats: the same IEEE operations as NumPy's.
             tau = self._tau_now if self._tau_now is not None else self._qfrc[self.dof_indices]

@@ -6,9 +6,10 @@ for very little arithmetic: the end-effector controller's step (``ee_step.c``,
 bound in :mod:`safebench.control.compiled`), the loop over the physics
 substeps that records the substep torques (``substeps.c``, bound in
 :mod:`safebench.native.substeps`), the clearance query's bounding-sphere
-prefilter (``spheres.c``, bound in :mod:`safebench.native.spheres`) and the
+prefilter (``spheres.c``, bound in :mod:`safebench.native.spheres`), the
 torque term's ratios and peak (``torque.c``, bound in
-:mod:`safebench.costs.torque`). Each does
+:mod:`safebench.costs.torque`) and the thermal model's update (``thermal.c``,
+bound in :mod:`safebench.native.thermal`). Each does
 in one C call exactly what its Python path does, calling the same MuJoCo
 functions (and, for the controller, the same OpenBLAS routines NumPy calls),
 so the results are the same bits; a MuJoCo error inside one becomes
@@ -55,7 +56,7 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 FOLDER = Path(__file__).parent
-SOURCES = ("guard.c", "ee_step.c", "substeps.c", "spheres.c", "torque.c")
+SOURCES = ("guard.c", "ee_step.c", "substeps.c", "spheres.c", "torque.c", "thermal.c")
 HEADERS = ("guard.h",)
 #: No contraction into fused multiply-adds and no fast-math: the elementwise arithmetic is then IEEE
 #: double arithmetic, as NumPy's and Python's.
