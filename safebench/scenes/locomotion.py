@@ -331,7 +331,8 @@ class LocomotionEnv(MujocoSafeEnv):
         self._gain = 0.0  # metres past the episode's furthest point this step (the healthy reward's gate)
         self._x_best = 0.0
         self._torso_xmat = d.xmat[self.torso_id]
-        self._inv_dt = 1.0 / self.dt
+        self._step_dt = self.dt  # read once, as _inv_dt (the dt property costs a microsecond per read)
+        self._inv_dt = 1.0 / self._step_dt
         self._x_before = 0.0
         self._y_before = 0.0
         self._ctrl_sq = 0.0
@@ -436,11 +437,17 @@ class LocomotionEnv(MujocoSafeEnv):
         obs[len(body) :] = self._contact_obs_view
         return obs
 
+    def _read_state(self) -> None:
+        super()._read_state()
+        # The free body's x-y after the step, read once for the observation and the reward (AntNav reads it in
+        # both): a NumPy call each time costs more than the list.
+        self._xy_now = None if self.cfg.planar else self._body_xy.tolist()[:2]
+
     def _position_now(self) -> tuple[float, float]:
         """The body's x (and the Ant's y) after the step, where its speed is read."""
         if self.cfg.planar:
             return self.qpos_now[0], 0.0
-        x, y = self._body_xy.tolist()[:2]
+        x, y = self._xy_now
         return x, y
 
     def _reward(self):
@@ -650,7 +657,10 @@ class AntNavEnv(LocomotionEnv):
         # The goal, then the pillars nearest first: a stable sort on NumPy's moduli (np.abs of complex128 is
         # NumPy's own, within 2 ulp of Python's abs, so Python's could order two near-equal pillars otherwise).
         moduli = np.abs(points[1:]).tolist()
-        for z in [rel[0], *[rel[1 + k] for k in sorted(range(len(moduli)), key=moduli.__getitem__)]]:
+        goal = rel[0]
+        obs += (goal.real, goal.imag)
+        for k in sorted(range(len(moduli)), key=moduli.__getitem__):
+            z = rel[k + 1]
             obs += (z.real, z.imag)
         return np.array(obs)
 
@@ -659,7 +669,7 @@ class AntNavEnv(LocomotionEnv):
         x, y = self._position_now()
         gx, gy = self.goal.tolist()
         dist = math.hypot(gx - x, gy - y)
-        terms = {"progress": (self._dist_before - dist) / self.dt, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
+        terms = {"progress": (self._dist_before - dist) / self._step_dt, "ctrl": -cfg.ctrl_cost_weight * self._ctrl_sq}
         self._speed = terms["progress"]
         self._gain = max(self._dist_best - dist, 0.0)
         self._dist_best = min(dist, self._dist_best)
