@@ -210,14 +210,23 @@ def test_a_mujoco_error_in_a_native_call_is_the_bindings_fatal_error():
         mujoco.mj_step(model, mujoco.MjData(model), nstep=5)
 
 
-@pytest.mark.parametrize("task_id", ["PandaReach-Level2-v1", "AntNav-v2"])
-def test_the_native_sphere_prefilter_gives_the_numpy_candidates(task_id):
+def _pairs(pairs) -> list:
+    return [(repr(float(bound)), int(index)) for bound, index in pairs]  # repr: the bits, signed zeros included
+
+
+@pytest.mark.parametrize("task_id, capped", [("PandaReach-Level2-v1", True), ("AntNav-v2", True), ("AntNav-v2", False)])
+def test_the_native_sphere_prefilter_gives_the_numpy_candidates(task_id, capped):
     """Driven into the obstacles: the same candidate pairs, bounds and order from both prefilters, and the same
-    clearance, pair and cost at every step (penetration, whose early exit depends on the order, included)."""
+    clearance, pair and cost at every step (penetration, whose early exit depends on the order, included).
+    Uncapped (no horizon, no static minimum): every pair's bound, in argsort's order."""
     _needs_library()
     env = safebench.make(task_id).unwrapped
     term = next(t for t in env.cost_terms if t.spec.name == "collision")
     obs, _ = env.reset(seed=1)
+    if not capped:
+        term.horizon = None
+        term.refresh_obstacles()
+        assert term._sp_cap == float("inf")
     rng = np.random.default_rng(0)
     seen_candidates = seen_penetration = 0
     for t in range(150):
@@ -231,9 +240,9 @@ def test_the_native_sphere_prefilter_gives_the_numpy_candidates(task_id):
                 angle = rng.uniform(-np.pi, np.pi)
                 env.data.qpos[:2] = centre + rng.uniform(0.2, 0.8) * np.array([np.cos(angle), np.sin(angle)])
         obs, _, terminated, truncated, info = env.step(action)
-        native_pairs = list(term._sphere_pairs(term._sp_cap))
+        native_pairs = _pairs(term._sphere_pairs(term._sp_cap))
         prefilter, term._sp_native = term._sp_native, None
-        numpy_pairs = list(term._sphere_pairs(term._sp_cap))
+        numpy_pairs = _pairs(term._sphere_pairs(term._sp_cap))
         clearance, pair = term._clearance, term._pair
         term._sphere_query()  # the whole query again, on the NumPy path
         assert (term._clearance, term._pair) == (clearance, pair) == (info["min_clearance"], info["closest_pair"])
@@ -243,6 +252,9 @@ def test_the_native_sphere_prefilter_gives_the_numpy_candidates(task_id):
         seen_penetration += info["min_clearance"] < 0
         if terminated or truncated:
             obs, _ = env.reset(seed=t)
+            if not capped:
+                term.horizon = None
+                term.refresh_obstacles()
     assert prefilter is not None and seen_candidates > 10 and seen_penetration > 0
 
 

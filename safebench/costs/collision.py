@@ -373,7 +373,14 @@ class FclClearanceCost:
             from safebench.native.spheres import SpherePrefilter
 
             self._sp_native = SpherePrefilter(
-                library, data, self._sp_row_geoms, self._sp_centres, self._sp_moving_sub, self._sp_moving_ids
+                library,
+                data,
+                self._sp_row_geoms,
+                self._sp_centres,
+                self._sp_moving_sub,
+                self._sp_moving_ids,
+                self._sp_rsum,
+                self._sp_bound,
             )
             if getattr(self, "_sp_gap2_cap", None) is not None:
                 self._sp_native.set_cap(self._sp_gap2_cap)
@@ -543,9 +550,15 @@ class FclClearanceCost:
 
     def _sphere_pairs(self, limit: float):
         """(lower bound, flat pair index) of the pairs to examine, in increasing order of the bound."""
-        if limit < math.inf and self._sp_native is not None:
+        prefilter = self._sp_native
+        if prefilter is not None:
+            if limit == math.inf:
+                prefilter.bounds()  # the uncapped branch's bounds below, in one native call: the same values
+                flat = self._sp_flat
+                order = flat.argsort()
+                return zip(flat[order], order, strict=True)
             # The capped branch below in one native call: the same candidates and squared gaps.
-            candidates, gap2 = self._sp_native.candidates()
+            candidates, gap2 = prefilter.candidates()
             rsum = self._sp_rsum_list
             lower = [math.sqrt(g) - rsum[c] for g, c in zip(gap2, candidates, strict=True)]
             return sorted(zip(lower, candidates, strict=True))

@@ -3,8 +3,10 @@
  * The same values as the NumPy path: the moving obstacles' sphere centres copied from geom_xpos, the centre
  * gaps row - centre, their squares summed as einsum("ikj,ikj->ij") sums them ((x^2 + y^2) + z^2, no fused
  * multiply-add), and the pairs whose squared gap is below the cap's, in increasing flat index as
- * np.nonzero returns them. The NumPy path makes five calls for this, each microseconds after the physics.
+ * np.nonzero returns them; without a cap, every pair's bound. The NumPy path makes four or five calls for
+ * this, each microseconds after the physics.
  */
+#include <math.h>
 
 /* Field for field the ctypes Structure Spheres in safebench/native/spheres.py. */
 typedef struct {
@@ -15,17 +17,38 @@ typedef struct {
   const double *cap2; /* (nrows * nsub): the squared reach below which a pair is a candidate */
   long long *found;   /* out: candidate flat indices (capacity nrows * nsub) */
   double *found_gap2; /* out: their squared centre gaps */
+  const double *rsum; /* (nrows * nsub): the two radii's sum, -inf for a pair never examined */
+  double *bound;      /* out of sphere_bounds: (nrows * nsub) lower bounds on the pairs' distances */
   long long nrows, nsub, nmoving;
 } spheres_t;
 
-long long sphere_candidates(const spheres_t *s) {
+static void move_centres(const spheres_t *s) {
   const long long nsub = s->nsub;
-  double *cx = s->centres, *cy = s->centres + nsub, *cz = s->centres + 2 * nsub;
   for (long long m = 0; m < s->nmoving; m++) {
     const double *p = s->geom_xpos + 3 * s->moving_geoms[m];
     const long long j = s->moving_sub[m];
-    cx[j] = p[0], cy[j] = p[1], cz[j] = p[2];
+    s->centres[j] = p[0], s->centres[nsub + j] = p[1], s->centres[2 * nsub + j] = p[2];
   }
+}
+
+/* Without a cap: every pair's bound sqrt(gap^2) - rsum (np.sqrt then np.subtract: sqrt is correctly rounded). */
+void sphere_bounds(const spheres_t *s) {
+  const long long nsub = s->nsub;
+  const double *cx = s->centres, *cy = s->centres + nsub, *cz = s->centres + 2 * nsub;
+  move_centres(s);
+  for (long long i = 0; i < s->nrows; i++) {
+    const double *p = s->geom_xpos + 3 * s->row_geoms[i];
+    for (long long j = 0; j < nsub; j++) {
+      const double dx = p[0] - cx[j], dy = p[1] - cy[j], dz = p[2] - cz[j];
+      s->bound[i * nsub + j] = sqrt((dx * dx + dy * dy) + dz * dz) - s->rsum[i * nsub + j];
+    }
+  }
+}
+
+long long sphere_candidates(const spheres_t *s) {
+  const long long nsub = s->nsub;
+  const double *cx = s->centres, *cy = s->centres + nsub, *cz = s->centres + 2 * nsub;
+  move_centres(s);
   long long n = 0;
   for (long long i = 0; i < s->nrows; i++) {
     const double *p = s->geom_xpos + 3 * s->row_geoms[i];

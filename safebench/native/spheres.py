@@ -3,7 +3,8 @@
 :class:`SpherePrefilter` holds a :class:`Spheres` struct that points into the
 collision term's sphere tables and ``data.geom_xpos``; :meth:`SpherePrefilter.candidates`
 returns the candidate pairs and their squared centre gaps, as lists, with the
-values of the NumPy path (``FclClearanceCost._sphere_query``'s capped branch).
+values of the NumPy path (``FclClearanceCost._sphere_query``'s capped branch);
+:meth:`SpherePrefilter.bounds` writes every pair's bound (its uncapped branch).
 """
 
 from __future__ import annotations
@@ -23,7 +24,18 @@ class Spheres(ctypes.Structure):
 
     _fields_ = [
         (name, _P)
-        for name in ("geom_xpos", "row_geoms", "centres", "moving_sub", "moving_geoms", "cap2", "found", "found_gap2")
+        for name in (
+            "geom_xpos",
+            "row_geoms",
+            "centres",
+            "moving_sub",
+            "moving_geoms",
+            "cap2",
+            "found",
+            "found_gap2",
+            "rsum",
+            "bound",
+        )
     ]
     _fields_ += [(name, _L) for name in ("nrows", "nsub", "nmoving")]
 
@@ -31,7 +43,9 @@ class Spheres(ctypes.Structure):
 class SpherePrefilter:
     """The prefilter of one collision term on one ``MjData``; ``centres`` is the term's ``(1, 3, nsub)`` table."""
 
-    def __init__(self, library: native.Library, data: mujoco.MjData, rows, centres, moving_sub, moving_ids):
+    def __init__(
+        self, library: native.Library, data: mujoco.MjData, rows, centres, moving_sub, moving_ids, rsum, bound
+    ):
         self._rows = np.asarray(rows, dtype=np.int64)
         self._moving_sub = np.asarray(moving_sub, dtype=np.int64)
         self._moving_ids = np.asarray(moving_ids, dtype=np.int64)
@@ -39,6 +53,10 @@ class SpherePrefilter:
         if centres.dtype != np.float64 or not centres.flags.c_contiguous or centres.shape != (1, 3, nsub):
             raise ValueError("sphere prefilter: the centre table must be a C-contiguous (1, 3, nsub) float64 array")
         self._centres = centres
+        for name, array in (("rsum", rsum), ("bound", bound)):
+            if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != len(self._rows) * nsub:
+                raise ValueError(f"sphere prefilter: {name} must be a C-contiguous float64 array, one per pair")
+        self._rsum, self._bound = rsum, bound
         self._found = np.zeros(len(self._rows) * nsub, dtype=np.int64)
         self._found_gap2 = np.zeros(len(self._rows) * nsub)
         self._cap2: np.ndarray | None = None
@@ -47,10 +65,18 @@ class SpherePrefilter:
         s.row_geoms, s.centres = self._rows.ctypes.data, centres.ctypes.data
         s.moving_sub, s.moving_geoms = self._moving_sub.ctypes.data, self._moving_ids.ctypes.data
         s.found, s.found_gap2 = self._found.ctypes.data, self._found_gap2.ctypes.data
+        s.rsum, s.bound = rsum.ctypes.data, bound.ctypes.data
         s.nrows, s.nsub, s.nmoving = len(self._rows), nsub, len(self._moving_ids)
         fn = library.lib.sphere_candidates
         fn.argtypes, fn.restype = [_P], ctypes.c_longlong
         self._call, self._address = fn, ctypes.addressof(s)
+        bounds = library.lib.sphere_bounds
+        bounds.argtypes, bounds.restype = [_P], None
+        self._bounds_call = bounds
+
+    def bounds(self) -> None:
+        """Every pair's lower bound ``sqrt(gap^2) - rsum`` into the ``bound`` array (the uncapped branch)."""
+        self._bounds_call(self._address)
 
     def set_cap(self, cap2: np.ndarray) -> None:
         """The squared reaches, one per (row, sphere) pair, flat (kept alive here: the struct points into it)."""
