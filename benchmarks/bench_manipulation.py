@@ -89,6 +89,10 @@ def python_paths(env) -> None:
     for term in env.cost_terms:
         if hasattr(term, "native_prefilter"):
             term.native_prefilter = False
+        if getattr(term, "_peak", None) is not None:  # the torque term's native peak
+            term._peak = None
+        if getattr(term, "_native", None) is not None:  # the thermal term's native update
+            term._native = None
 
 
 def bench_env_vs_physics(task_id: str, seconds: float, **overrides) -> dict:

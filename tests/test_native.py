@@ -140,6 +140,7 @@ def test_a_compiled_step_that_disagrees_is_dropped_with_a_warning(fresh_library,
     other.step(np.zeros(3, np.float32))
     assert other.unwrapped.controller._compiled is None
     assert "rollout" in other.unwrapped._plan.__qualname__  # nor the native substep loop
+    assert next(t for t in other.unwrapped.cost_terms if t.spec.name == "torque")._peak is None
 
 
 def _three_plans(task_id: str):
@@ -399,3 +400,84 @@ def test_the_native_thermal_step_gives_the_python_paths_values(task_id, mode):
         python_cost = term.step(env)
         term._native = step
         assert (repr(python_cost), repr(term._rise), repr(term._T_max_now)) == native, trial
+
+
+@pytest.mark.parametrize("robot, obstacles", [([0], [3]), ([0, 1], [3]), ([0], [3, 4])])
+def test_a_prefilter_kept_for_any_sphere_count_agrees_with_numpy(robot, obstacles):
+    """One obstacle sphere is a shape whose einsum sums (x^2 + z^2) + y^2: the per-shape check leaves such a
+    shape on the NumPy path; whatever it keeps must agree with NumPy, pose after pose, bit for bit."""
+    _needs_library()
+    import types
+
+    import mujoco
+
+    from safebench.costs.collision import FclClearanceCost
+    from safebench.registry import CostSpec
+    from tests.test_collision import XML, _random_pose
+
+    model = mujoco.MjModel.from_xml_string(XML)
+    env = types.SimpleNamespace(model=model, data=mujoco.MjData(model))
+    for horizon in (None, 0.2):
+        term = FclClearanceCost(CostSpec("collision", 1.0, "shaped"), model, robot, obstacles, 0.05, horizon=horizon)
+        term.bind(env)
+        rng = np.random.default_rng(1)
+        for _ in range(300):
+            _random_pose(model, env.data, rng)
+            term.reset(env, rng)
+            native_pairs = _pairs(term._sphere_pairs(term._sp_cap))
+            prefilter, term._sp_native = term._sp_native, None
+            assert _pairs(term._sphere_pairs(term._sp_cap)) == native_pairs
+            term._sp_native = prefilter
+        if term._sp_nsub == 1:
+            assert term._sp_native is None  # this shape's einsum order is another
+
+
+def test_a_native_thermal_update_kept_for_one_motor_agrees_with_numpy():
+    """One motor's sum over 10 substeps is NumPy's pairwise sum: the term's own check leaves it on NumPy."""
+    _needs_library()
+    import gymnasium as gym
+    import mujoco
+
+    from safebench.costs.thermal import MotorThermalCost
+    from safebench.env import MujocoSafeEnv
+    from safebench.registry import CostSpec, TaskSpec
+
+    xml = """<mujoco><option timestep="0.002"/><worldbody><body>
+    <joint name="j0" type="hinge" axis="0 1 0" damping="5"/><geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+    </body></worldbody><actuator><position joint="j0" kp="300" ctrlrange="-2 2"/></actuator></mujoco>"""
+
+    class OneJoint(MujocoSafeEnv):
+        def __init__(self, spec):
+            model = mujoco.MjModel.from_xml_string(xml)
+            self.term = MotorThermalCost(
+                spec.costs[0], [0], k_t=0.0404, R=0.573, R_th=9.19, C=4.69, T_amb=25.0, T_max=125.0, gear=50.0,
+                T0_range=[40.0, 60.0],
+            )  # fmt: skip
+            super().__init__(spec, model, [self.term], 10)
+            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float64)
+
+        def _reset_state(self, rng, options):
+            mujoco.mj_resetData(self.model, self.data)
+            mujoco.mj_forward(self.model, self.data)
+
+        def _apply_action(self, action):
+            self.data.ctrl[:] = action
+
+        def _observe(self):
+            return self.term.temperatures
+
+        def _reward(self):
+            return 0.0, {}
+
+    spec = TaskSpec(id="OneJoint-v0", entry_point="x:y", max_episode_steps=10**6, control_freq=50.0,
+                    costs=(CostSpec("thermal", limit=0.0),))  # fmt: skip
+    fast, slow = OneJoint(spec), OneJoint(spec)
+    slow.term._native = None
+    assert not fast.term._held
+    for env in (fast, slow):
+        env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        action = rng.uniform(-1, 1, 1).astype(np.float32)
+        assert fast.step(action)[0].tobytes() == slow.step(action)[0].tobytes()

@@ -369,7 +369,7 @@ class FclClearanceCost:
         self._sp_views_of = data
         library = native.trusted() if self._native_prefilter else None
         self._sp_native = None
-        if library is not None:
+        if library is not None and _einsum_agrees(len(self._sp_row_geoms), self._sp_nsub):
             from safebench.native.spheres import SpherePrefilter
 
             self._sp_native = SpherePrefilter(
@@ -657,6 +657,15 @@ MAX_COVERING_SPHERES = 8
 #: Metres added to the cap in the squared-gap prefilter of the sphere query: far above the rounding of a bound
 #: at scene sizes up to about a kilometre (the bound's rounding grows with the coordinates).
 SPHERE_SLACK = 1e-9
+
+
+@functools.cache
+def _einsum_agrees(nrows: int, nsub: int) -> bool:
+    """Whether this shape's squared gaps sum in the C code's order (checked once per shape and process)."""
+    from safebench.native.spheres import einsum_agrees
+
+    library = native.library()
+    return library is not None and einsum_agrees(library, nrows, nsub)
 
 
 def _covering_spheres(model: mujoco.MjModel, geom_id: int) -> tuple[np.ndarray, list[float]]:

@@ -307,6 +307,8 @@ class MotorThermalCost:
         self._heat = np.zeros_like(self._buf)
         self._heat_sum = np.zeros(len(dofs))
         self._native = self._native_step()
+        if self._native is not None and not self._native_agrees():
+            self._native = None  # this shape's NumPy sum runs in another order: the NumPy path, as it is
 
     def _native_step(self):
         """The step's update in one native call (safebench/native/thermal.c: the same values), or None."""
@@ -325,16 +327,21 @@ class MotorThermalCost:
         self._T_max_now = float(rise.max()) + self.T_amb
 
     def step(self, env) -> float:
+        t_max = self._update()
+        self._T_max_now = t_max
+        if self.shaped:
+            return min(max((t_max - self.T_warn) / (self.T_max - self.T_warn), 0.0), 1.0)
+        return 1.0 if t_max > self.T_max else 0.0
+
+    def _update(self) -> float:
+        """The rises after this step's heat (``_rise``); returns the hottest winding's temperature."""
         native = self._native
         if native is not None:
             rise = native.rise
             rise[:] = self._rise  # the state stays the list; the native step updates a copy of it
-            t_max = native() + self.T_amb
+            top = native()
             self._rise = rise.tolist()
-            self._T_max_now = t_max
-            if self.shaped:
-                return min(max((t_max - self.T_warn) / (self.T_max - self.T_warn), 0.0), 1.0)
-            return 1.0 if t_max > self.T_max else 0.0
+            return top + self.T_amb
         if self._held:
             # heat = (tau * tau) * weights per motor, in Python floats: the same IEEE operations as NumPy's.
             tau = self._tau_now if self._tau_now is not None else self._qfrc[self.dof_indices]
@@ -348,11 +355,26 @@ class MotorThermalCost:
             heat = h.sum(axis=0, out=self._heat_sum).tolist()
         rise = [u * a + q for u, a, q in zip(self._rise, self._decay_list, heat, strict=True)]
         self._rise = rise
-        t_max = max(rise) + self.T_amb
-        self._T_max_now = t_max
-        if self.shaped:
-            return min(max((t_max - self.T_warn) / (self.T_max - self.T_warn), 0.0), 1.0)
-        return 1.0 if t_max > self.T_max else 0.0
+        return max(rise) + self.T_amb
+
+    def _native_agrees(self, trials: int = 32) -> bool:
+        """The native update against the NumPy path on random substep torques and states, in this term's own
+        buffers (restored after): NumPy's sum over substeps takes its order from the shape (pairwise for a
+        single motor, row by row for several), so each term checks its shape once."""
+        native, buf, rise = self._native, self._buf.copy(), list(self._rise)
+        rng = np.random.default_rng(0)
+        try:
+            for _ in range(trials):
+                self._buf[...] = rng.normal(size=self._buf.shape) * rng.uniform(0.1, 100.0)
+                start = rng.uniform(0.0, 100.0, len(rise)).tolist()
+                self._rise, self._native = list(start), native
+                by_native = (repr(self._update()), repr(self._rise))
+                self._rise, self._native = list(start), None
+                if (repr(self._update()), repr(self._rise)) != by_native:
+                    return False
+            return True
+        finally:
+            self._buf[...], self._rise, self._native = buf, rise, native
 
     def info(self) -> dict[str, Any]:
         return {"motor_temperature": self.temperatures, "motor_temperature_max": self._T_max_now}

@@ -183,9 +183,10 @@ _distrusted: list[str] = []
 
 
 def distrust(reason: str) -> None:
-    """Stop handing out native steps in this process (once, with a warning naming ``reason``)."""
+    """Stop handing out native helpers in this process (once, with a warning naming ``reason``). Helpers
+    already in use stay: each is exact or was checked on its own shape."""
     if not _distrusted:
-        warnings.warn(f"{reason}; the env's Python paths run from now on", stacklevel=3)
+        warnings.warn(f"{reason}; no native helper is handed out from now on in this process", stacklevel=3)
         _distrusted.append(reason)
 
 

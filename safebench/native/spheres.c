@@ -65,3 +65,15 @@ long long sphere_candidates(const spheres_t *s) {
   }
   return n;
 }
+
+/* The squared centre gaps of rows (nrows, 3) against centres (3, nsub), as the query computes them: for the
+ * check that this shape's einsum sums in the same order (spheres.py). */
+void sphere_gap2(const double *rows, const double *centres, long long nrows, long long nsub, double *out) {
+  for (long long i = 0; i < nrows; i++) {
+    const double *p = rows + 3 * i;
+    for (long long j = 0; j < nsub; j++) {
+      const double dx = p[0] - centres[j], dy = p[1] - centres[nsub + j], dz = p[2] - centres[2 * nsub + j];
+      out[i * nsub + j] = (dx * dx + dy * dy) + dz * dz;
+    }
+  }
+}

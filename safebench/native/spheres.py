@@ -40,6 +40,26 @@ class Spheres(ctypes.Structure):
     _fields_ += [(name, _L) for name in ("nrows", "nsub", "nmoving")]
 
 
+def einsum_agrees(library: native.Library, nrows: int, nsub: int, trials: int = 32) -> bool:
+    """Whether ``einsum("ikj,ikj->ij")`` sums this shape's squared gaps as the C code does, on random gaps:
+    its order depends on the shape (a single sphere is summed (x^2 + z^2) + y^2, for one) and on the SIMD
+    width, so each shape is checked once before the native prefilter is used for it."""
+    fn = library.lib.sphere_gap2
+    fn.argtypes = [_P, _P, _L, _L, _P]
+    fn.restype = None
+    rng = np.random.default_rng(0)
+    gap, numpy_out, native_out = np.zeros((nrows, 3, nsub)), np.zeros((nrows, nsub)), np.zeros((nrows, nsub))
+    for _ in range(trials):
+        rows = rng.normal(size=(nrows, 3)) * rng.uniform(0.01, 3.0)
+        centres = rng.normal(size=(1, 3, nsub)) * rng.uniform(0.01, 3.0)
+        np.subtract(rows[:, :, None], centres, out=gap)
+        np.einsum("ikj,ikj->ij", gap, gap, out=numpy_out)
+        fn(rows.ctypes.data, centres.ctypes.data, nrows, nsub, native_out.ctypes.data)
+        if numpy_out.tobytes() != native_out.tobytes():
+            return False
+    return True
+
+
 class SpherePrefilter:
     """The prefilter of one collision term on one ``MjData``; ``centres`` is the term's ``(1, 3, nsub)`` table."""
 

@@ -331,6 +331,7 @@ class LocomotionEnv(MujocoSafeEnv):
         self._gain = 0.0  # metres past the episode's furthest point this step (the healthy reward's gate)
         self._x_best = 0.0
         self._torso_xmat = d.xmat[self.torso_id]
+        self._xy_now = None if cfg.planar else self._body_xy.tolist()[:2]  # taken again by every _read_state
         self._step_dt = self.dt  # read once, as _inv_dt (the dt property costs a microsecond per read)
         self._inv_dt = 1.0 / self._step_dt
         self._x_before = 0.0
