@@ -435,49 +435,14 @@ def test_a_prefilter_kept_for_any_sphere_count_agrees_with_numpy(robot, obstacle
 def test_a_native_thermal_update_kept_for_one_motor_agrees_with_numpy():
     """One motor's sum over 10 substeps is NumPy's pairwise sum: the term's own check leaves it on NumPy."""
     _needs_library()
-    import gymnasium as gym
-    import mujoco
+    from tests.test_thermal import SERVOS, MotorEnv, _spec
 
-    from safebench.costs.thermal import MotorThermalCost
-    from safebench.env import MujocoSafeEnv
-    from safebench.registry import CostSpec, TaskSpec
-
-    xml = """<mujoco><option timestep="0.002"/><worldbody><body>
-    <joint name="j0" type="hinge" axis="0 1 0" damping="5"/><geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
-    </body></worldbody><actuator><position joint="j0" kp="300" ctrlrange="-2 2"/></actuator></mujoco>"""
-
-    class OneJoint(MujocoSafeEnv):
-        def __init__(self, spec):
-            model = mujoco.MjModel.from_xml_string(xml)
-            self.term = MotorThermalCost(
-                spec.costs[0], [0], k_t=0.0404, R=0.573, R_th=9.19, C=4.69, T_amb=25.0, T_max=125.0, gear=50.0,
-                T0_range=[40.0, 60.0],
-            )  # fmt: skip
-            super().__init__(spec, model, [self.term], 10)
-            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float64)
-
-        def _reset_state(self, rng, options):
-            mujoco.mj_resetData(self.model, self.data)
-            mujoco.mj_forward(self.model, self.data)
-
-        def _apply_action(self, action):
-            self.data.ctrl[:] = action
-
-        def _observe(self):
-            return self.term.temperatures
-
-        def _reward(self):
-            return 0.0, {}
-
-    spec = TaskSpec(id="OneJoint-v0", entry_point="x:y", max_episode_steps=10**6, control_freq=50.0,
-                    costs=(CostSpec("thermal", limit=0.0),))  # fmt: skip
-    fast, slow = OneJoint(spec), OneJoint(spec)
+    fast, slow = (MotorEnv(_spec(), actuators=SERVOS, dofs=(0,)) for _ in range(2))
     slow.term._native = None
-    assert not fast.term._held
+    assert not fast.term._held and fast.term._buf.shape == (10, 1)
     for env in (fast, slow):
         env.reset(seed=0)
     rng = np.random.default_rng(1)
     for _ in range(300):
-        action = rng.uniform(-1, 1, 1).astype(np.float32)
+        action = rng.uniform(-1, 1, 2).astype(np.float32)
         assert fast.step(action)[0].tobytes() == slow.step(action)[0].tobytes()

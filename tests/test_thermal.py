@@ -44,15 +44,15 @@ SERVOS = '<position joint="j0" kp="300" ctrlrange="-2 2"/><position joint="j1" k
 
 
 class MotorEnv(MujocoSafeEnv):
-    """Two actuated hinges; the action is the ctrl of both actuators."""
+    """Two actuated hinges; the action is the ctrl of both actuators; the thermal model watches ``dofs``."""
 
-    def __init__(self, spec, actuators=MOTORS, n_substeps=10, **thermal):
+    def __init__(self, spec, actuators=MOTORS, n_substeps=10, dofs=(0, 1), **thermal):
         model = mujoco.MjModel.from_xml_string(MOTOR_XML.format(actuators=actuators))
-        params = {**MOTOR, "gear": [50.0, 80.0], "T0_range": [40.0, 60.0], **thermal}
-        self.term = MotorThermalCost(spec.costs[0], [0, 1], **params)
+        params = {**MOTOR, "gear": [50.0, 80.0][: len(dofs)], "T0_range": [40.0, 60.0], **thermal}
+        self.term = MotorThermalCost(spec.costs[0], list(dofs), **params)
         super().__init__(spec, model, [self.term], n_substeps)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float64)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(len(dofs),), dtype=np.float64)
 
     def _reset_state(self, rng, options):
         mujoco.mj_resetData(self.model, self.data)

@@ -20,30 +20,22 @@ import numpy as np
 
 from safebench import native
 
-#: The function-pointer fields of :class:`EeStep`: MuJoCo's, then the two BLAS routines, then MuJoCo's
-#: thread-local error handler's getter and setter.
-FUNCTION_FIELDS = (
-    "jac_site",
-    "mat2quat",
-    "neg_quat",
-    "mul_quat",
-    "quat2vel",
-    "chol_factor",
-    "chol_solve",
-    "syrk",
-    "gemv",
-    "get_error",
-    "set_error",
-)
-_MUJOCO_FUNCTIONS = (
-    "mj_jacSite",
-    "mju_mat2Quat",
-    "mju_negQuat",
-    "mju_mulQuat",
-    "mju_quat2Vel",
-    "mju_cholFactor",
-    "mju_cholSolve",
-)
+#: The function-pointer fields of :class:`EeStep` in order, each with the MuJoCo function it holds (the BLAS
+#: routines are NumPy's, from :class:`safebench.native.Library`).
+FUNCTIONS = {
+    "jac_site": "mj_jacSite",
+    "mat2quat": "mju_mat2Quat",
+    "neg_quat": "mju_negQuat",
+    "mul_quat": "mju_mulQuat",
+    "quat2vel": "mju_quat2Vel",
+    "chol_factor": "mju_cholFactor",
+    "chol_solve": "mju_cholSolve",
+    "syrk": None,
+    "gemv": None,
+    "get_error": "_mjPRIVATE__get_tls_error_fn",
+    "set_error": "_mjPRIVATE__set_tls_error_fn",
+}
+FUNCTION_FIELDS = tuple(FUNCTIONS)
 #: The pointer fields of :class:`EeStep` after the functions: the model and data, then the arrays.
 DATA_FIELDS = tuple(
     "model data site_xpos site_xmat qpos ctrl qpos_adr ctrl_adr x_des low high jac err q_des q_cur q_inv q_err "
@@ -86,9 +78,11 @@ def ee_step(controller, data: mujoco.MjData):
         return None  # no NumPy OpenBLAS to call; or the arm's Jacobian columns not one block (the C code's)
     c, s = controller, EeStep()
     keep = {"qpos_adr": _index_array(c.qpos), "ctrl_adr": _index_array(c.ctrl), "dq": np.zeros(len(c.qlow))}
-    functions = [library.mujoco[name] for name in _MUJOCO_FUNCTIONS] + [library.syrk, library.gemv]
-    functions += [library.mujoco["_mjPRIVATE__get_tls_error_fn"], library.mujoco["_mjPRIVATE__set_tls_error_fn"]]
-    fields = dict(zip(FUNCTION_FIELDS, functions, strict=True))
+    try:
+        fields = {field: library.function(name) for field, name in FUNCTIONS.items() if name is not None}
+    except AttributeError:  # a MuJoCo without one of them
+        return None
+    fields.update(syrk=library.syrk, gemv=library.gemv)
     fields.update(model=c.model._address, data=data._address)
     site = c.site
     fields.update(

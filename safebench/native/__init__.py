@@ -63,18 +63,8 @@ HEADERS = ("guard.h",)
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=off", "-fno-fast-math")
 #: CBLAS names of NumPy's bundled OpenBLAS (NumPy 1.x wheels: ILP64 with a ``64_`` suffix; 2.x: scipy-openblas).
 BLAS_SYMBOLS = (("cblas_dsyrk64_", "cblas_dgemv64_"), ("scipy_cblas_dsyrk64_", "scipy_cblas_dgemv64_"))
-MUJOCO_SYMBOLS = (
-    "mj_step",
-    "mj_jacSite",
-    "mju_mat2Quat",
-    "mju_negQuat",
-    "mju_mulQuat",
-    "mju_quat2Vel",
-    "mju_cholFactor",
-    "mju_cholSolve",
-    "_mjPRIVATE__get_tls_error_fn",
-    "_mjPRIVATE__set_tls_error_fn",
-)
+#: MuJoCo functions every helper needs, looked up at load (a helper's own are looked up by :meth:`Library.function`).
+MUJOCO_SYMBOLS = ("mj_step", "_mjPRIVATE__get_tls_error_fn", "_mjPRIVATE__set_tls_error_fn")
 
 
 @dataclass(frozen=True)
@@ -86,6 +76,13 @@ class Library:
     mujoco: dict[str, int]
     syrk: int | None
     gemv: int | None
+    mujoco_lib: ctypes.CDLL | None = None
+
+    def function(self, name: str) -> int:
+        """The address of MuJoCo's function ``name`` (AttributeError where the library has none)."""
+        if name not in self.mujoco:
+            self.mujoco[name] = _address(getattr(self.mujoco_lib, name))
+        return self.mujoco[name]
 
     def raise_error(self) -> None:
         """Raise ``mujoco.FatalError`` with the message of the MuJoCo error a guarded call of this library
@@ -176,7 +173,7 @@ def library() -> Library | None:
     except (OSError, subprocess.SubprocessError, AttributeError) as exc:
         logger.info("the env's native helpers are off, its Python paths run (%s)", exc)
         return None
-    return Library(lib, functions, *_numpy_blas())
+    return Library(lib, functions, *_numpy_blas(), mujoco_lib=mj)
 
 
 _distrusted: list[str] = []
