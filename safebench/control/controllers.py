@@ -21,6 +21,10 @@ gravity compensation) in C at every physics substep.
 Kinematics (``site_xpos``, the Jacobian) are MuJoCo's from the start of the
 last physics substep, as everywhere in the env: one substep (2 ms) behind
 ``qpos``, which costs no extra ``mj_kinematics`` call.
+
+The end-effector step runs as one C call where the native helpers are built
+(``control/compiled.py``, ``safebench/native/ee_step.c``), with the values of
+its NumPy path (``_apply_numpy``), checked on the controller's first state.
 """
 
 from __future__ import annotations
