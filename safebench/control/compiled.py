@@ -13,7 +13,6 @@ bits; each controller checks that it does on its first state before using it
 from __future__ import annotations
 
 import ctypes
-import functools
 
 import mujoco
 import numpy as np
@@ -59,12 +58,6 @@ def _index_array(index) -> np.ndarray:
     return np.asarray(index, dtype=np.int64)
 
 
-def _function(library: native.Library):
-    fn = library.lib.ee_step
-    fn.argtypes, fn.restype = [_P, _D, _D, _D], ctypes.c_int
-    return fn
-
-
 def ee_step(controller, data: mujoco.MjData):
     """A callable ``step(a0, a1, a2) -> int`` for ``controller`` driving ``data``, or None (the NumPy path).
 
@@ -94,17 +87,17 @@ def ee_step(controller, data: mujoco.MjData):
     arrays = {
         "x_des": c.x_des, "low": c.low, "high": c.high, "jac": c._jac, "err": c._err, "q_des": c._q_des,
         "q_cur": c._q_cur, "q_inv": c._q_inv, "q_err": c._q_err, "jjt": c._jjt, "damp": c._damp, "y": c._y,
-        "qlow": c.qlow, "qhigh": c.qhigh, **keep,
+        "qlow": c.qlow, "qhigh": c.qhigh, "dq": keep["dq"],
     }  # fmt: skip
-    for name, array in arrays.items():
-        if array.dtype not in (np.float64, np.int64) or not array.flags.c_contiguous:
-            return None
-        fields[name] = array.ctypes.data
+    if not native.c_buffers(*arrays.values()) or not native.c_buffers(
+        keep["qpos_adr"], keep["ctrl_adr"], dtype=np.int64
+    ):
+        return None
+    arrays.update(qpos_adr=keep["qpos_adr"], ctrl_adr=keep["ctrl_adr"])
+    fields.update((name, array.ctypes.data) for name, array in arrays.items())
     fields.update(max_step=c.max_step, rotation_weight=c.rotation_weight, dq_low=-c.max_dq, dq_high=c.max_dq)
     fields.update(site=site, nv=c.model.nv, n=len(c.qlow), dof0=c.dofs.start)
     for name, value in fields.items():
         setattr(s, name, value)
-    step = functools.partial(_function(library), ctypes.addressof(s))  # no Python frame per call
-    step.keep = (s, keep)  # the struct and the arrays it made live as long as the callable
-    step.library = library
-    return step
+    # The struct and the arrays it made live as long as the callable.
+    return library.bind("ee_step", [_P, _D, _D, _D], ctypes.c_int, ctypes.addressof(s), keep=(s, keep))

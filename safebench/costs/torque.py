@@ -28,7 +28,6 @@ pendulum's 1.5 Nm is its rated continuous torque, see ``scenes/pendulum.py``).
 from __future__ import annotations
 
 import ctypes
-import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -149,16 +148,15 @@ def _native_peak(buf: np.ndarray, inv_limits: np.ndarray, ratio: np.ndarray):
     native call (safebench/native/torque.c: the same values); None without the native helpers."""
     library = native.trusted()
     arrays = (buf, inv_limits, ratio)
-    if library is None or any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays) or buf.ndim != 2:
+    if library is None or not native.c_buffers(*arrays) or buf.ndim != 2:
         return None
     if buf.shape != ratio.shape or inv_limits.shape != (buf.shape[1],):
         return None
-    fn = library.lib.torque_peak
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
-    fn.restype = ctypes.c_double
-    peak = functools.partial(fn, *(a.ctypes.data for a in arrays), *buf.shape)
-    peak.keep = arrays  # the arrays it points into live as long as the callable (the term holds them too)
-    return peak
+    argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_longlong] * 2
+    # The arrays it points into live as long as the callable (the term holds them too).
+    return library.bind(
+        "torque_peak", argtypes, ctypes.c_double, *(a.ctypes.data for a in arrays), *buf.shape, keep=arrays
+    )
 
 
 def substep_torques(env, dof_indices) -> np.ndarray:

@@ -84,12 +84,24 @@ class Library:
             self.mujoco[name] = _address(getattr(self.mujoco_lib, name))
         return self.mujoco[name]
 
+    def bind(self, name: str, argtypes: list, restype, *args, keep=()) -> functools.partial:
+        """The library's C function ``name`` with its leading ``args`` bound: one C call per use, without a
+        Python frame. The callable holds ``keep`` (what its arguments point into) and this library."""
+        fn = getattr(self.lib, name)
+        fn.argtypes, fn.restype = argtypes, restype
+        call = functools.partial(fn, *args)
+        call.keep, call.library = keep, self
+        return call
+
     def raise_error(self) -> None:
         """Raise ``mujoco.FatalError`` with the message of the MuJoCo error a guarded call of this library
         just returned 1 for, on this thread."""
-        fn = self.lib.native_error
-        fn.argtypes, fn.restype = [], ctypes.c_char_p
-        raise mujoco.FatalError(fn().decode(errors="replace"))
+        raise mujoco.FatalError(self.bind("native_error", [], ctypes.c_char_p)().decode(errors="replace"))
+
+
+def c_buffers(*arrays, dtype=np.float64) -> bool:
+    """Whether every array is a C-contiguous array of ``dtype``: what a native call may take by address."""
+    return all(isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous for a in arrays)
 
 
 #: Values of ``SAFEBENCH_NO_COMPILE`` that leave the helpers on; any other value switches them off.

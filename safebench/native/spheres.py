@@ -44,9 +44,7 @@ def einsum_agrees(library: native.Library, nrows: int, nsub: int, trials: int = 
     """Whether ``einsum("ikj,ikj->ij")`` sums this shape's squared gaps as the C code does, on random gaps:
     its order depends on the shape (a single sphere is summed (x^2 + z^2) + y^2, for one) and on the SIMD
     width, so each shape is checked once before the native prefilter is used for it."""
-    fn = library.lib.sphere_gap2
-    fn.argtypes = [_P, _P, _L, _L, _P]
-    fn.restype = None
+    fn = library.bind("sphere_gap2", [_P, _P, _L, _L, _P], None)
     rng = np.random.default_rng(0)
     gap, numpy_out, native_out = np.zeros((nrows, 3, nsub)), np.zeros((nrows, nsub)), np.zeros((nrows, nsub))
     for _ in range(trials):
@@ -70,11 +68,11 @@ class SpherePrefilter:
         self._moving_sub = np.asarray(moving_sub, dtype=np.int64)
         self._moving_ids = np.asarray(moving_ids, dtype=np.int64)
         nsub = centres.shape[-1]
-        if centres.dtype != np.float64 or not centres.flags.c_contiguous or centres.shape != (1, 3, nsub):
+        if not native.c_buffers(centres) or centres.shape != (1, 3, nsub):
             raise ValueError("sphere prefilter: the centre table must be a C-contiguous (1, 3, nsub) float64 array")
         self._centres = centres
         for name, array in (("rsum", rsum), ("bound", bound)):
-            if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != len(self._rows) * nsub:
+            if not native.c_buffers(array) or array.size != len(self._rows) * nsub:
                 raise ValueError(f"sphere prefilter: {name} must be a C-contiguous float64 array, one per pair")
         self._rsum, self._bound = rsum, bound
         self._found = np.zeros(len(self._rows) * nsub, dtype=np.int64)
@@ -87,20 +85,13 @@ class SpherePrefilter:
         s.found, s.found_gap2 = self._found.ctypes.data, self._found_gap2.ctypes.data
         s.rsum, s.bound = rsum.ctypes.data, bound.ctypes.data
         s.nrows, s.nsub, s.nmoving = len(self._rows), nsub, len(self._moving_ids)
-        fn = library.lib.sphere_candidates
-        fn.argtypes, fn.restype = [_P], ctypes.c_longlong
-        self._call, self._address = fn, ctypes.addressof(s)
-        bounds = library.lib.sphere_bounds
-        bounds.argtypes, bounds.restype = [_P], None
-        self._bounds_call = bounds
-
-    def bounds(self) -> None:
-        """Every pair's lower bound ``sqrt(gap^2) - rsum`` into the ``bound`` array (the uncapped branch)."""
-        self._bounds_call(self._address)
+        self._call = library.bind("sphere_candidates", [_P], ctypes.c_longlong, ctypes.addressof(s))
+        #: Every pair's lower bound ``sqrt(gap^2) - rsum`` into the ``bound`` array (the uncapped branch).
+        self.bounds = library.bind("sphere_bounds", [_P], None, ctypes.addressof(s))
 
     def set_cap(self, cap2: np.ndarray) -> None:
         """The squared reaches, one per (row, sphere) pair, flat (kept alive here: the struct points into it)."""
-        if cap2.dtype != np.float64 or not cap2.flags.c_contiguous or len(cap2) != len(self._found):
+        if not native.c_buffers(cap2) or len(cap2) != len(self._found):
             raise ValueError("sphere prefilter: the cap table must be a C-contiguous float64 array, one per pair")
         self._cap2 = cap2
         self._struct.cap2 = cap2.ctypes.data
@@ -109,7 +100,7 @@ class SpherePrefilter:
         """The pairs (flat indices, increasing) whose squared centre gap is below the cap, and those gaps."""
         if self._cap2 is None:
             raise RuntimeError("sphere prefilter: set_cap before candidates")
-        n = self._call(self._address)
+        n = self._call()
         if not n:
             return [], []
         return self._found[:n].tolist(), self._found_gap2[:n].tolist()

@@ -13,7 +13,6 @@ exact), its warnings and divergence included. A MuJoCo error raises
 from __future__ import annotations
 
 import ctypes
-import functools
 from collections.abc import Callable, Sequence
 
 import mujoco
@@ -50,15 +49,8 @@ def substep_plan(
     s.set_error = library.mujoco["_mjPRIVATE__set_tls_error_fn"]
     s.model, s.data, s.n, s.nrecords = model._address, data._address, int(n), len(records)
     for r, (rows, source) in enumerate(records):
-        for array in (rows, source):
-            if array.dtype != np.float64 or not array.flags.c_contiguous:
-                return None
-        if rows.shape != (n, len(source)):
+        if not native.c_buffers(rows, source) or rows.shape != (n, len(source)):
             return None
         s.source[r], s.rows[r], s.length[r] = source.ctypes.data, rows.ctypes.data, len(source)
-    fn = library.lib.substeps
-    fn.argtypes, fn.restype = [_P], ctypes.c_int
-    step = functools.partial(fn, ctypes.addressof(s))  # no Python frame per call
-    step.keep = (s, records)  # the struct and the arrays it points into live as long as the callable
-    step.library = library
-    return step
+    # The struct and the arrays it points into live as long as the callable.
+    return library.bind("substeps", [_P], ctypes.c_int, ctypes.addressof(s), keep=(s, records))

@@ -9,7 +9,6 @@ first and reads it back) and returns the largest rise, with the values of
 from __future__ import annotations
 
 import ctypes
-import functools
 
 import numpy as np
 
@@ -36,8 +35,8 @@ def thermal_step(qfrc: np.ndarray, dofs, torques: np.ndarray | None, weights: np
     if motors == 0:
         return None
     rise = np.zeros(motors)
-    arrays = [qfrc, dofs, weights, decay, rise] + ([] if torques is None else [torques])
-    if any(a.dtype not in (np.float64, np.int64) or not a.flags.c_contiguous for a in arrays):
+    arrays = [qfrc, weights, decay, rise] + ([] if torques is None else [torques])
+    if not native.c_buffers(*arrays) or not native.c_buffers(dofs, dtype=np.int64):
         return None
     held = torques is None
     if decay.shape != (motors,) or weights.shape != ((motors,) if held else torques.shape):
@@ -48,9 +47,7 @@ def thermal_step(qfrc: np.ndarray, dofs, torques: np.ndarray | None, weights: np
     s.qfrc, s.dofs, s.weights, s.decay, s.rise = (a.ctypes.data for a in (qfrc, dofs, weights, decay, rise))
     s.torques = None if held else torques.ctypes.data
     s.motors, s.nsub, s.held = motors, 1 if held else torques.shape[0], int(held)
-    fn = library.lib.thermal_step
-    fn.argtypes, fn.restype = [_P], ctypes.c_double
-    step = functools.partial(fn, ctypes.addressof(s))  # no Python frame per call
+    # The struct and the arrays it points into live as long as the callable.
+    step = library.bind("thermal_step", [_P], ctypes.c_double, ctypes.addressof(s), keep=(s, arrays, dofs))
     step.rise = rise
-    step.keep = (s, arrays)  # the struct and the arrays it points into live as long as the callable
     return step
